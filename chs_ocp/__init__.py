@@ -1,0 +1,1 @@
+"""chs-ocp: dynamics, simulation and optimal control of continuous haulage systems."""
