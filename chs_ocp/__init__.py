@@ -1,1 +1,42 @@
-"""chs-ocp: dynamics, simulation and optimal control of continuous haulage systems."""
+"""chs-ocp: dynamics, simulation and optimal control of continuous haulage systems.
+
+The public API (DESIGN.md)::
+
+    import chs_ocp as chs
+    model = chs.load_model("models/chs_3mbc.toml", overrides={"terrain.mu_y": 0.6})
+    f = model.dynamics()            # xdot = f(x, u)
+    h = model.outputs()             # named outputs = h(x, u)
+    x0 = model.initial_state(speed=0.5)
+    res = chs.simulate(model, x0, controls, t_final=60.0)
+    res.save("results/run1"); chs.load_result("results/run1")
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+from chs_ocp.model import Model, ModelOptions, load_model
+from chs_ocp.params import GRAVITY, ModelFileError, ModelParams, load_params
+from chs_ocp.results import Result, load_result, software_versions
+from chs_ocp.simulate import DEFAULT_DT, Method, SimOptions, simulate
+
+try:
+    __version__ = version("chs-ocp")
+except PackageNotFoundError:  # running from a source tree without installation
+    __version__ = "0+unknown"
+
+__all__ = [
+    "DEFAULT_DT",
+    "GRAVITY",
+    "Method",
+    "Model",
+    "ModelFileError",
+    "ModelOptions",
+    "ModelParams",
+    "Result",
+    "SimOptions",
+    "__version__",
+    "load_model",
+    "load_params",
+    "load_result",
+    "simulate",
+    "software_versions",
+]
