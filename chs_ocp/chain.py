@@ -1,11 +1,11 @@
 """Dynamics of the MBC-Pig-Dolly chain for any number of MBCs (eqs. 4.30-4.51, sec. 4.4).
 
-Sketch (N = 3, travel to the right)::
+Sketch (N = 3, travel to the right; ``tail = true`` adds pig 3 and dolly 4 on a fixed rail)::
 
-      MBC 3            Pig 2            MBC 2            Pig 1            MBC 1
-   [  D   o ]-=-=-=-=-=-=-=-=-=-=-=-[  D   o ]-=-=-=-=-=-=-=-=-=-=-=-[      o ]  -->
-      |   `- rear pin of MBC 3         |   `- rear pin of MBC 2             `- rear pin
-      `- dolly 3 (slides on MBC 3)     `- dolly 2 (slides on MBC 2)
+     (tail rail)      Pig 3      MBC 3        Pig 2        MBC 2        Pig 1        MBC 1
+   ====D====-=-=-=-=-=-=-=-=-[ D    o ]-=-=-=-=-=-=-=-[ D    o ]-=-=-=-=-=-=-=-[      o ]  -->
+       `- dolly 4               |    `- rear pin of MBC 3                           `- pin
+                                `- dolly 3 (slides on MBC 3)
 
 The state holds only the 6N MBC values; pig angles and dolly positions follow from the poses
 (:mod:`chs_ocp.kinematics`). The free-body equations of the seed are written for every body:
@@ -23,6 +23,10 @@ hand-derived and partly misprinted coefficients of 4.42-4.50). The unknowns
 ``[nudot_1, lambda_1, nudot_2, lambda_2, ..., nudot_N]`` (``lambda_i = [F_PM_x, F_PM_y, F_DP_x,
 F_DP_y, N, T]``, global components) form a block-banded linear system that CasADi's sparse QR
 solves with cost linear in N (no dense inverse).
+
+With a tail, the last pig rests on a dolly sliding on the fixed belt-tailpiece rail, treated
+as a dolly on an MBC that stands still at ``ChainOptions.tail_rail`` (five more unknowns,
+no rotation equation: the rail holds the dolly's heading).
 
 The sign problem (end of sec. 4.3): friction depends on ``|N|``. The smoothed model replaces
 ``|N|`` by the smooth abs with the force scale and solves the resulting equations by a fixed
@@ -70,12 +74,17 @@ class ChainOptions:
         Quadrature nodes for ``traction="gauss"``.
     dolly_iterations : int
         Linear solves of the smoothed ``|N|`` problem (1 = no Newton correction).
+    tail_rail : tuple of float
+        Pose ``(X, Y, heading)`` [m, m, rad] of the fixed belt-tailpiece rail of a
+        ``tail = true`` model: the tail dolly rides on it like a dolly on an MBC standing at
+        that pose (``e_D`` measured along the rail from this point, same travel limits).
     """
 
     exact: bool = False
     traction: TractionMethod = "closed_form"
     gauss_nodes: int = 16
     dolly_iterations: int = 3
+    tail_rail: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if self.traction not in ("closed_form", "gauss"):
@@ -124,7 +133,7 @@ _LINK_OUTPUTS = ("theta_P", "e_D", "v_D", "N", "T", "mu_D", "f_D",
                  "F_PM_x", "F_PM_y", "F_DP_x", "F_DP_y")
 
 
-def output_names(n_mbc: int) -> tuple[str, ...]:
+def output_names(n_mbc: int, tail: bool = False) -> tuple[str, ...]:
     """Named outputs of the chain, 1-based: per MBC, per pig ``i`` and dolly ``k = i + 1``.
 
     Per MBC ``i``: ``F_R_i, F_L_i, R_R_i, R_L_i, F_lat_i, M_r_i, slip_R_i, slip_L_i, d_i,
@@ -134,12 +143,16 @@ def output_names(n_mbc: int) -> tuple[str, ...]:
     ``F_DP_x_i, F_DP_y_i`` (force of dolly on pig [N]). Per dolly ``k`` on MBC ``k``:
     ``e_D_k`` [m], ``v_D_k`` [m/s], ``N_k`` (normal force of MBC on dolly along ``-n_k`` [N]),
     ``T_k`` [N m], ``mu_D_k`` (end-zone friction coefficient), ``f_D_k`` (friction force
-    on MBC ``k`` along its axis [N]). Last, ``dolly_residual`` [N]: the change of ``N`` in the
-    last Newton step of the ``|N|`` problem (0 when converged).
+    on MBC ``k`` along its axis [N]). With ``tail``, pig ``N`` and the tail dolly ``N+1`` on
+    the fixed rail have the same outputs except ``T`` (the rail holds the dolly's heading).
+    Last, ``dolly_residual`` [N]: the change of ``N`` in the last Newton step of the ``|N|``
+    problem (0 when converged).
     """
     names = [f"{s}_{i}" for i in range(1, n_mbc + 1) for s in _MBC_OUTPUTS]
-    for i in range(1, n_mbc):
+    for i in range(1, n_mbc + int(tail)):
         for s in _LINK_OUTPUTS:
+            if s == "T" and i == n_mbc:
+                continue
             idx = i + 1 if s in ("e_D", "v_D", "N", "T", "mu_D", "f_D") else i
             names.append(f"{s}_{idx}")
     names.append("dolly_residual")
@@ -189,43 +202,48 @@ class _Chain:
     """Symbolic pieces of one chain, shared by the functions of :func:`build_chain`."""
 
     def __init__(self, params: ModelParams, options: ChainOptions) -> None:
-        if params.tail:
-            raise NotImplementedError(
-                f"{params.source or 'model'}: key 'tail': the belt-tailpiece dolly "
-                "(tail = true) is not implemented yet; use tail = false"
-            )
         self.params = params
         self.n = n = params.n_mbc
+        self.n_links = n - 1 + int(params.tail)
+        self.size = 9 * n - 6 + (5 if params.tail else 0)
         self.eps_v = 0.0 if options.exact else params.smoothing.velocity
         self.eps_f = 0.0 if options.exact else params.smoothing.force
+        self.eps_d = 0.0 if options.exact else params.smoothing.dolly_velocity
         self.x = ca.SX.sym("x", 6 * n)
         self.u = ca.SX.sym("u", 2 * n)
-        self.s = ca.SX.sym("s", n - 1)
-        self.r = ca.SX.sym("r", n - 1)
+        self.s = ca.SX.sym("s", self.n_links)
+        self.r = ca.SX.sym("r", self.n_links)
         self.poses = [self.x[6 * j : 6 * j + 3] for j in range(n)]
         self.nus = [self.x[6 * j + 3 : 6 * j + 6] for j in range(n)]
         self.rates = [_global_rates(q[2], nu) for q, nu in zip(self.poses, self.nus, strict=True)]
-        self.links = [self._link(j) for j in range(n - 1)]
+        self.rail = ca.DM(options.tail_rail)
+        self.links = [self._link(j) for j in range(self.n_links)]
         self.ground = [self._ground(j, options) for j in range(n)]
 
     def _link(self, j: int) -> dict:
-        """Kinematics of link ``j`` (pig j+1 between MBC j and j+1, 0-based j)."""
+        """Kinematics of link ``j`` (pig j+1 behind MBC j, 0-based; j = N-1 is the tail)."""
         p = self.params
         fn = link_kinematics(p.mbcs[j].rear_pin_offset, p.pig.length)
-        q = ca.vertcat(self.poses[j], self.poses[j + 1])
-        qd = ca.vertcat(self.rates[j][1], self.rates[j + 1][1])
-        s, sd, jac, bias, reach = fn(q, qd)
+        tail = j == self.n - 1
+        pose_b = self.rail if tail else self.poses[j + 1]
+        rate_b = ca.DM.zeros(3) if tail else self.rates[j + 1][1]
+        s, sd, jac, bias, reach = fn(ca.vertcat(self.poses[j], pose_b),
+                                     ca.vertcat(self.rates[j][1], rate_b))
         rot_a, _, extra_a = self.rates[j]
-        rot_b, _, extra_b = self.rates[j + 1]
         ka = ca.mtimes(jac[:, 0:3], rot_a)
-        kb = ca.mtimes(jac[:, 3:6], rot_b)
-        k0 = ca.mtimes(jac[:, 0:3], extra_a) + ca.mtimes(jac[:, 3:6], extra_b) + bias
+        k0 = ca.mtimes(jac[:, 0:3], extra_a) + bias
+        kb = None
+        if not tail:
+            rot_b, _, extra_b = self.rates[j + 1]
+            kb = ca.mtimes(jac[:, 3:6], rot_b)
+            k0 = k0 + ca.mtimes(jac[:, 3:6], extra_b)
         e_d, v_d = s[0], sd[0]
         return {
+            "tail": tail, "theta_b": pose_b[2],
             "s": s, "sd": sd, "ka": ka, "kb": kb, "k0": k0, "reach": reach,
             "e_D": e_d, "v_D": v_d,
             "mu": end_zone_friction(p.dolly, e_d),
-            "sign_v": smooth.sign(v_d, self.eps_v),
+            "sign_v": smooth.sign(v_d, self.eps_d),
             "weight": (p.dolly.mass + 0.5 * p.pig.mass) * GRAVITY,
         }
 
@@ -234,7 +252,7 @@ class _Chain:
         p = self.params
         m = p.mbcs[j]
         loads = []
-        if j < self.n - 1:
+        if j < self.n_links:
             loads.append((-0.5 * p.pig.mass * GRAVITY, -m.rear_pin_offset))
         if j > 0:
             loads.append((-self.links[j - 1]["weight"], self.links[j - 1]["e_D"]))
@@ -250,9 +268,8 @@ class _Chain:
     def system(self, s, r):
         """Assemble ``A w = b`` for the linearization ``|N_k| = s_k N_k + r_k``."""
         p, n = self.params, self.n
-        size = 9 * n - 6
-        a = ca.SX(size, size)
-        b = ca.SX(size, 1)
+        a = ca.SX(self.size, self.size)
+        b = ca.SX(self.size, 1)
         for j in range(n):
             row = 9 * j
             m = p.mbcs[j]
@@ -262,7 +279,7 @@ class _Chain:
             b[row : row + 3] = ca.vertcat(*[w + i for w, i in zip(wrench, inertial, strict=True)])
             theta = self.poses[j][2]
             c, sn = ca.cos(theta), ca.sin(theta)
-            if j < n - 1:  # pin force of pig j+1 at the rear pin, global -> body frame
+            if j < self.n_links:  # pin force of pig j+1 at the rear pin, global -> body frame
                 er = m.rear_pin_offset
                 a[row : row + 3, row + 3 : row + 5] = -ca.vertcat(
                     ca.horzcat(c, sn), ca.horzcat(-sn, c), ca.horzcat(er * sn, -er * c)
@@ -288,40 +305,39 @@ class _Chain:
         m_d, i_d = p.dolly.mass, p.dolly.yaw_inertia
         theta_p = link["s"][1]
         lever = half * ca.horzcat(-ca.sin(theta_p), ca.cos(theta_p))
-        theta_b = self.poses[j + 1][2]
+        theta_b = link["theta_b"]
         ub = ca.vertcat(ca.cos(theta_b), ca.sin(theta_b))
         nb = ca.vertcat(-ca.sin(theta_b), ca.cos(theta_b))
         fric = link["sign_v"] * link["mu"]
         eye = ca.DM.eye(2)
+        # accelerations of the dependent coordinates: sdd = ka nudot_a + kb nudot_b + k0
+        coupling = [(va, ka)] if link["tail"] else [(va, ka), (vb, kb)]
+        for cols, k in coupling:
+            a[row : row + 2, cols : cols + 3] = m_p * k[2:4, :]  # pig centre
+            a[row + 2, cols : cols + 3] = i_p * k[1, :]  # pig heading
+            a[row + 3 : row + 5, cols : cols + 3] = m_d * k[4:6, :]  # dolly
         # pig translation (4.33-4.34): m_P a_P + F_PM - F_DP = 0
-        a[row : row + 2, va : va + 3] = m_p * ka[2:4, :]
-        a[row : row + 2, vb : vb + 3] = m_p * kb[2:4, :]
         a[row : row + 2, col : col + 2] = eye
         a[row : row + 2, col + 2 : col + 4] = -eye
         b[row : row + 2] = -m_p * k0[2:4]
         # pig rotation (4.35)
-        a[row + 2, va : va + 3] = i_p * ka[1, :]
-        a[row + 2, vb : vb + 3] = i_p * kb[1, :]
         a[row + 2, col : col + 2] = lever
         a[row + 2, col + 2 : col + 4] = lever
         b[row + 2] = -i_p * k0[1]
         # dolly translation (4.36-4.37): m_D a_D + N n + f u + F_DP = 0
-        a[row + 3 : row + 5, va : va + 3] = m_d * ka[4:6, :]
-        a[row + 3 : row + 5, vb : vb + 3] = m_d * kb[4:6, :]
         a[row + 3 : row + 5, col + 2 : col + 4] = eye
         a[row + 3 : row + 5, col + 4] = nb + fric * s_j * ub
         b[row + 3 : row + 5] = -m_d * k0[4:6] - fric * (r_j + link["weight"]) * ub
-        # dolly rotation (4.38): I_D alpha_{j+1} = T
-        a[row + 5, vb + 2] = i_d
-        a[row + 5, col + 5] = -1.0
-        b[row + 5] = 0.0
+        if not link["tail"]:  # dolly rotation (4.38): I_D alpha_{j+1} = T
+            a[row + 5, vb + 2] = i_d
+            a[row + 5, col + 5] = -1.0
 
     def solve(self, iterations: int):
         """Unknown vector of the smoothed model after ``iterations`` Newton solves."""
-        s = ca.DM.zeros(self.n - 1)
-        r = ca.DM.zeros(self.n - 1)
+        s = ca.DM.zeros(self.n_links)
+        r = ca.DM.zeros(self.n_links)
         w = w_prev = None
-        for _ in range(iterations if self.n > 1 else 1):
+        for _ in range(iterations if self.n_links else 1):
             w_prev = w
             w = _solve(*self.system(s, r))
             normal_forces = self.normal_forces(w)
@@ -335,7 +351,7 @@ class _Chain:
 
     def normal_forces(self, w):
         """Dolly normal forces ``N`` picked from the unknown vector."""
-        return ca.vertcat(*[w[9 * j + 3 + 4] for j in range(self.n - 1)])
+        return ca.vertcat(*[w[9 * j + 3 + 4] for j in range(self.n_links)])
 
     def xdot(self, w):
         """State derivative from the unknown vector."""
@@ -349,18 +365,20 @@ class _Chain:
         """Values of :func:`output_names`, in order."""
         values = [self.ground[j][name] for j in range(self.n) for name in _MBC_OUTPUTS]
         for j, link in enumerate(self.links):
-            forces = w[9 * j + 3 : 9 * j + 9]
+            forces = w[9 * j + 3 : min(9 * j + 9, self.size)]
             normal_force = forces[4]
             friction = link["sign_v"] * link["mu"] * (
                 smooth.abs_(normal_force, self.eps_f) + link["weight"]
             )
             by_name = {
                 "theta_P": link["s"][1], "e_D": link["e_D"], "v_D": link["v_D"],
-                "N": normal_force, "T": forces[5], "mu_D": link["mu"], "f_D": friction,
+                "N": normal_force, "mu_D": link["mu"], "f_D": friction,
                 "F_PM_x": forces[0], "F_PM_y": forces[1],
                 "F_DP_x": forces[2], "F_DP_y": forces[3],
             }
-            values += [by_name[name] for name in _LINK_OUTPUTS]
+            if not link["tail"]:
+                by_name["T"] = forces[5]
+            values += [by_name[name] for name in _LINK_OUTPUTS if name in by_name]
         values.append(residual)
         return values
 
@@ -385,7 +403,7 @@ def build_chain(params: ModelParams, options: ChainOptions | None = None) -> Cha
     w, residual = chain.solve(options.dolly_iterations)
     x, u = chain.x, chain.u
     dynamics = ca.Function("dynamics", [x, u], [chain.xdot(w)], ["x", "u"], ["xdot"])
-    names = output_names(params.n_mbc)
+    names = output_names(params.n_mbc, params.tail)
     outputs = ca.Function(
         "outputs", [x, u], chain.output_values(w, residual), ["x", "u"], list(names)
     )
@@ -403,15 +421,13 @@ def build_chain(params: ModelParams, options: ChainOptions | None = None) -> Cha
     return ChainFunctions(dynamics=dynamics, outputs=outputs, system=system, reach=reach)
 
 
-def exact_accelerations(system: ca.Function, n_mbc: int, x, u) -> tuple[np.ndarray, int]:
+def exact_accelerations(system: ca.Function, x, u) -> tuple[np.ndarray, int]:
     """Exact chain accelerations by sign enumeration, as the seed does (end of sec. 4.3).
 
     Parameters
     ----------
     system : casadi.Function
         ``ChainFunctions.system`` of an exact build (``ChainOptions(exact=True)``).
-    n_mbc : int
-        Number of MBCs N.
     x : array_like, shape (6N,)
         State.
     u : array_like, shape (2N,)
@@ -419,21 +435,22 @@ def exact_accelerations(system: ca.Function, n_mbc: int, x, u) -> tuple[np.ndarr
 
     Returns
     -------
-    w : numpy.ndarray, shape (9N - 6,)
+    w : numpy.ndarray, shape (9N - 6,) (+5 with a tail dolly)
         Unknowns ``[nudot_1, lambda_1, ..., nudot_N]`` of the first consistent sign pattern.
     solves : int
-        Number of linear solves it took (at most 2^(N-1)).
+        Number of linear solves it took (at most 2^(number of dollies)).
 
     Raises
     ------
     RuntimeError
         If no sign pattern is consistent (``sign(N_k) = s_k`` for every dolly).
     """
-    zeros = np.zeros(n_mbc - 1)
-    for solves, signs in enumerate(itertools.product((1.0, -1.0), repeat=n_mbc - 1), start=1):
+    n_dollies = system.size1_in("s")
+    zeros = np.zeros(n_dollies)
+    for solves, signs in enumerate(itertools.product((1.0, -1.0), repeat=n_dollies), start=1):
         a, b = system(x, u, np.array(signs), zeros)
         w = np.linalg.solve(np.array(a), np.array(b).ravel())
-        normal_forces = w[[9 * j + 7 for j in range(n_mbc - 1)]]
+        normal_forces = w[[9 * j + 7 for j in range(n_dollies)]]
         scale = 1e-9 * (1.0 + np.max(np.abs(w), initial=0.0))
         if np.all(np.array(signs) * normal_forces >= -scale):
             return w, solves

@@ -75,7 +75,7 @@ class Model:
     @property
     def output_names(self) -> tuple[str, ...]:
         """Names of :meth:`outputs` (see :func:`chs_ocp.chain.output_names`)."""
-        return chain.output_names(self.n_mbc)
+        return chain.output_names(self.n_mbc, self.params.tail)
 
     def functions(self) -> ChainFunctions:
         """All built functions of the model (cached)."""
@@ -101,11 +101,23 @@ class Model:
         """A copy with some :class:`ModelParams` fields changed (``ModelParams.replace``)."""
         return replace(self, params=self.params.replace(**changes))
 
+    def with_tail_rail(self, x: float, y: float, heading: float) -> Model:
+        """A copy whose belt-tailpiece rail (``tail = true``) stands at this pose.
+
+        Parameters
+        ----------
+        x, y : float
+            Origin of the rail frame [m]; the tail dolly's ``e_D`` is measured from it.
+        heading : float
+            Direction of the rail, towards the train [rad].
+        """
+        return self.with_options(tail_rail=(float(x), float(y), float(heading)))
+
     def initial_state(
         self,
-        x: float = 0.0,
-        y: float = 0.0,
-        theta: float = 0.0,
+        x: float | None = None,
+        y: float | None = None,
+        theta: float | None = None,
         speed: float = 0.0,
         e_d: float | None = None,
     ) -> np.ndarray:
@@ -113,14 +125,18 @@ class Model:
 
         Parameters
         ----------
-        x, y : float
-            Position of the geometric centre of MBC 1 [m].
-        theta : float
-            Heading of the whole train [rad].
+        x, y : float, optional
+            Position of the geometric centre of MBC 1 [m] (default 0). Not allowed with a
+            tail: the train is then laid out from its rail (:meth:`with_tail_rail`), the tail
+            dolly at ``e_d`` on the rail and the train along the rail's heading.
+        theta : float, optional
+            Heading of the whole train [rad] (default 0; with a tail, the rail's).
         speed : float
-            Common forward speed of every MBC [m/s] (a rigid translation: dolly rates zero).
+            Common forward speed of every MBC [m/s] (a rigid translation: dolly rates zero;
+            must be 0 with a tail, whose rail does not move).
         e_d : float, optional
-            Dolly position on every MBC 2..N [m]; default: middle of the travel range.
+            Dolly position on every MBC 2..N (and on the rail) [m]; default: middle of the
+            travel range.
 
         Returns
         -------
@@ -135,13 +151,23 @@ class Model:
                 f"e_d = {e_d} m is outside the dolly travel range "
                 f"[{dolly.travel_min}, {dolly.travel_max}] m"
             )
+        spacings = [m.rear_pin_offset + self.params.pig.length + e_d for m in self.params.mbcs]
+        if self.params.tail:
+            if x is not None or y is not None or theta is not None or speed != 0.0:
+                raise ValueError(
+                    "a tail = true train is laid out from its rail (Model.with_tail_rail): "
+                    "x, y and theta cannot be given, and speed must be 0"
+                )
+            rx, ry, theta = self.options.tail_rail
+            offset = sum(spacings)  # rail origin -> MBC 1 along the rail heading
+            x, y = rx + offset * math.cos(theta), ry + offset * math.sin(theta)
+        x, y, theta = (0.0 if v is None else v for v in (x, y, theta))
         direction = np.array([math.cos(theta), math.sin(theta)])
         centre = np.array([x, y], dtype=float)
         state = []
         for j in range(self.n_mbc):
             if j > 0:
-                spacing = self.params.mbcs[j - 1].rear_pin_offset + self.params.pig.length + e_d
-                centre = centre - spacing * direction
+                centre = centre - spacings[j - 1] * direction
             state += [centre[0], centre[1], theta, speed, 0.0, 0.0]
         return np.array(state)
 
@@ -156,7 +182,7 @@ class Model:
         x : array_like, shape (6N,)
             State.
         """
-        if self.n_mbc == 1:
+        if self.n_mbc == 1 and not self.params.tail:
             return None
         reach, e_d = (np.array(v).ravel() for v in self.functions().reach(x))
         dolly = self.params.dolly
@@ -164,7 +190,7 @@ class Model:
             if not rho < 1.0:
                 return (
                     f"pig {j + 1}: the rear pin of MBC {j + 1} is out of the pig's reach "
-                    f"(lateral offset {rho:.3f} L in the frame of MBC {j + 2})"
+                    f"(lateral offset {rho:.3f} L in the frame of dolly {j + 2})"
                 )
             if not dolly.travel_min <= e <= dolly.travel_max:
                 return (

@@ -390,13 +390,21 @@ class SmoothingParams(_Params):
     Attributes
     ----------
     velocity : float
-        Velocity scale of smoothed sliding directions [m/s], > 0.
+        Velocity scale of the smoothed sliding directions of the tracks on the floor
+        (traction, resistances) [m/s], > 0.
     force : float
         Force scale of smoothed normal-force signs/magnitudes [N], > 0.
+    dolly_velocity : float
+        Velocity scale of the smoothed sliding direction of the dollies on their MBCs [m/s],
+        > 0. A smoothed Coulomb friction acts below this speed like a viscous damper, so a
+        dolly under a force below its Coulomb capacity creeps at about
+        ``dolly_velocity * force / capacity``; this scale is therefore much smaller than the
+        track one (an extension of the DESIGN.md schema, see README).
     """
 
     velocity: float = _param("m/s", "pos")
     force: float = _param("N", "pos")
+    dolly_velocity: float = _param("m/s", "pos")
 
     def __post_init__(self) -> None:
         self._validate_fields()

@@ -436,8 +436,8 @@ def test_dataclass_validation(cls: type, kwargs: dict[str, object], field_name: 
 
 def test_ints_become_floats_and_model_params_checks() -> None:
     p = load_params(MODELS / "chs_3mbc.toml")
-    s = SmoothingParams(velocity=1, force=2)
-    assert isinstance(s.velocity, float) and s == SmoothingParams(1.0, 2.0)
+    s = SmoothingParams(velocity=1, force=2, dolly_velocity=3)
+    assert isinstance(s.velocity, float) and s == SmoothingParams(1.0, 2.0, 3.0)
     with pytest.raises(ParameterError, match="mbcs"):
         p.replace(mbcs=p.mbcs[:2])
     with pytest.raises(ParameterError, match="n_mbc"):

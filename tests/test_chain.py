@@ -1,0 +1,269 @@
+"""The MBC-Pig-Dolly chain (eqs. 4.30-4.51, sec. 4.4) against checks that do not share its
+derivation: conservation laws, hand-derived kinematics, the exact sign-enumerating oracle."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import chs_ocp as chs
+from chs_ocp.chain import END_ZONE_DECAY, end_zone_friction, exact_accelerations
+from chs_ocp.kinematics import link_kinematics
+
+TRAIN = chs.load_model("models/chs_3mbc.toml")
+FRICTIONLESS = chs.load_model("models/frictionless_3mbc.toml")
+TIGHT = chs.SimOptions(reltol=1e-11, abstol=1e-11)
+
+
+def curved_state(model, rng, speed=0.5, spread=0.05):
+    """A consistent train state: straight layout with perturbed headings and velocities."""
+    x = model.initial_state(speed=speed)
+    for j in range(model.n_mbc):
+        x[6 * j + 2] += rng.normal(0.0, spread)
+        x[6 * j + 3] += rng.normal(0.0, 0.1)
+        x[6 * j + 4] += rng.normal(0.0, 0.02)
+        x[6 * j + 5] += rng.normal(0.0, 0.03)
+    assert model.check_state(x) is None
+    return x
+
+
+def unit(a):
+    return np.array([math.cos(a), math.sin(a)])
+
+
+def normal(a):
+    return np.array([-math.sin(a), math.cos(a)])
+
+
+def body_velocities(model, x, out):
+    """Global velocities of every body from the state and the kinematic outputs (no dynamics).
+
+    Returns a list of (mass, inertia, position, velocity, yaw rate) for MBCs, pigs, dollies.
+    """
+    p = model.params
+    bodies = []
+    vel, pos, head, rate = [], [], [], []
+    for j, m in enumerate(p.mbcs):
+        X, Y, th, vx, vy, om = x[6 * j : 6 * j + 6]
+        v = vx * unit(th) + vy * normal(th)
+        pos.append(np.array([X, Y]))
+        vel.append(v)
+        head.append(th)
+        rate.append(om)
+        bodies.append((m.mass, m.yaw_inertia, pos[-1], v, om))
+    if p.tail:  # the rail: a fixed frame at the tail-rail pose
+        rx, ry, rh = model.options.tail_rail
+        pos.append(np.array([rx, ry]))
+        vel.append(np.zeros(2))
+        head.append(rh)
+        rate.append(0.0)
+    for j in range(model.n_mbc - 1 + int(p.tail)):
+        k = j + 2
+        e_d, v_d, th_p = out[f"e_D_{k}"], out[f"v_D_{k}"], out[f"theta_P_{j + 1}"]
+        er = p.mbcs[j].rear_pin_offset
+        pin = pos[j] - er * unit(head[j])
+        v_pin = vel[j] - er * rate[j] * normal(head[j])
+        dolly = pos[j + 1] + e_d * unit(head[j + 1])
+        v_dolly = vel[j + 1] + v_d * unit(head[j + 1]) + e_d * rate[j + 1] * normal(head[j + 1])
+        om_p = np.dot(v_pin - v_dolly, normal(th_p)) / p.pig.length
+        bodies.append((p.pig.mass, p.pig.yaw_inertia, 0.5 * (pin + dolly),
+                       0.5 * (v_pin + v_dolly), om_p))
+        bodies.append((p.dolly.mass, p.dolly.yaw_inertia, dolly, v_dolly, rate[j + 1]))
+    return bodies
+
+
+def invariants(model, res):
+    """Kinetic energy, linear momentum and angular momentum about the origin over time."""
+    energy, momentum, angular = [], [], []
+    for n in range(len(res.t)):
+        out = {k: v[n] for k, v in res.outputs.items()}
+        bodies = body_velocities(model, res.x[n], out)
+        energy.append(sum(0.5 * m * v @ v + 0.5 * i * w**2 for m, i, _, v, w in bodies))
+        momentum.append(sum(m * v for m, _, _, v, _ in bodies))
+        angular.append(sum(m * (r[0] * v[1] - r[1] * v[0]) + i * w for m, i, r, v, w in bodies))
+    return np.array(energy), np.array(momentum), np.array(angular)
+
+
+def test_frictionless_chain_conserves_energy_and_momenta():
+    """c = phi = mu = 0: kinetic energy (incl. pigs, dollies), linear and angular momentum."""
+    x0 = FRICTIONLESS.initial_state(speed=0.5)
+    x0[3::6] += [0.01, -0.01, 0.005]  # small enough that no dolly reaches a travel limit
+    x0[4::6] += [0.005, -0.01, 0.008]
+    x0[5::6] += [0.01, -0.008, 0.005]
+    res = chs.simulate(FRICTIONLESS, x0, np.zeros(6), 30.0, dt=0.1, options=TIGHT)
+    assert res.success, res.message
+    energy, momentum, angular = invariants(FRICTIONLESS, res)
+    assert np.ptp(energy) / energy[0] < 1e-6
+    p_scale = np.linalg.norm(momentum[0])
+    assert np.max(np.linalg.norm(momentum - momentum[0], axis=1)) / p_scale < 1e-6
+    assert np.max(np.abs(angular - angular[0])) / np.max(np.abs(angular)) < 1e-6
+    # the motion is not trivial: the dollies slide and the pigs swing
+    assert np.ptp(res.outputs["e_D_2"]) > 0.05
+    assert np.ptp(res.outputs["theta_P_1"]) > 0.01
+
+
+def test_tail_dolly_on_fixed_rail_conserves_energy():
+    """tail = true, frictionless: the fixed rail does no work, so kinetic energy is conserved
+    (momentum is not: the rail pushes back), and the tail dolly stays on the rail."""
+    model = chs.load_model("models/frictionless_3mbc.toml", overrides={"tail": True})
+    model = model.with_tail_rail(-5.0, 2.0, 0.3)
+    x0 = model.initial_state()
+    assert model.check_state(x0) is None
+    x0[3::6] += [0.02, 0.01, -0.01]
+    x0[5::6] += [0.004, -0.003, 0.002]
+    res = chs.simulate(model, x0, np.zeros(6), 20.0, dt=0.1, options=TIGHT)
+    assert res.success, res.message
+    energy, momentum, _ = invariants(model, res)
+    assert np.ptp(energy) / energy[0] < 1e-6
+    drift = np.max(np.linalg.norm(momentum - momentum[0], axis=1))
+    assert drift > 1e-5 * np.linalg.norm(momentum[0])  # >> the integration error (~1e-8)
+    assert np.ptp(res.outputs["e_D_4"]) > 0.01
+    assert set(model.output_names) >= {"theta_P_3", "e_D_4", "N_4", "F_DP_x_3"}
+
+
+def test_loop_closure_along_trajectory():
+    """Pin - L u_P == dolly on the MBC axis, at every sample of a turning manoeuvre."""
+    x0 = TRAIN.initial_state(speed=0.5)
+    res = chs.simulate(TRAIN, x0, lambda t, x: [0.6, 0.45, 0.5, 0.5, 0.5, 0.5] if t < 8
+                       else [0.5] * 6, 16.0)
+    assert res.success, res.message
+    L = TRAIN.params.pig.length
+    for n in range(len(res.t)):
+        x = res.x[n]
+        for j in range(TRAIN.n_mbc - 1):
+            er = TRAIN.params.mbcs[j].rear_pin_offset
+            pin = x[6 * j : 6 * j + 2] - er * unit(x[6 * j + 2])
+            dolly = (x[6 * j + 6 : 6 * j + 8]
+                     + res.outputs[f"e_D_{j + 2}"][n] * unit(x[6 * j + 8]))
+            np.testing.assert_allclose(pin - L * unit(res.outputs[f"theta_P_{j + 1}"][n]),
+                                       dolly, atol=1e-9)
+    assert np.ptp(res.state("theta_1")) > 0.1  # it did turn
+
+
+def test_kinematics_match_hand_derived_accelerations():
+    """CasADi's J qdd + Jdot qd equals the hand-derived link accelerations (4.43-4.45).
+
+    Derived by dotting the twice-differentiated loop closure with n_{i+1} and u_{i+1}; b_i
+    carries +cos(theta_{i+1}) as SEED-NOTES.md corrects, and the e_i printed in 4.45 has the
+    opposite overall sign.
+    """
+    rng = np.random.default_rng(11)
+    er, L = 3.2, 12.2
+    fn = link_kinematics(er, L)
+    for _ in range(20):
+        x = curved_state(TRAIN, rng)
+        q = np.r_[x[0:3], x[6:9]]
+        qd = np.r_[unit(x[2]) * x[3] + normal(x[2]) * x[4], x[5],
+                   unit(x[8]) * x[9] + normal(x[8]) * x[10], x[11]]
+        qdd = rng.normal(size=6)
+        s, sd, jac, bias, _ = (np.array(v) for v in fn(q, qd))
+        sdd = (jac @ qdd + bias.ravel()).ravel()
+        s, sd = s.ravel(), sd.ravel()
+        e_d, th_p, v_d, om_p = s[0], s[1], sd[0], sd[1]
+        th_i, th_j, om_i, om_j = q[2], q[5], qd[2], qd[5]
+        dax, day = qdd[0] - qdd[3], qdd[1] - qdd[4]
+        cos_pj = L * math.cos(th_p - th_j)
+        alpha_p = (-math.sin(th_j) * dax + math.cos(th_j) * day
+                   - er * math.cos(th_i - th_j) * qdd[2] - e_d * qdd[5]
+                   + er * om_i**2 * math.sin(th_i - th_j) + L * om_p**2 * math.sin(th_p - th_j)
+                   - 2 * v_d * om_j) / cos_pj
+        a_d = (math.cos(th_j) * dax + math.sin(th_j) * day + er * qdd[2] * math.sin(th_i - th_j)
+               + er * om_i**2 * math.cos(th_i - th_j) + L * alpha_p * math.sin(th_p - th_j)
+               + L * om_p**2 * math.cos(th_p - th_j) + e_d * om_j**2)
+        assert sdd[1] == pytest.approx(alpha_p, rel=1e-9, abs=1e-12)
+        assert sdd[0] == pytest.approx(a_d, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_smoothed_converges_to_exact_oracle(seed):
+    """Smoothed accelerations -> the sign-enumerating oracle as both smoothing scales -> 0."""
+    rng = np.random.default_rng(seed)
+    exact = TRAIN.exact()
+    x = curved_state(TRAIN, rng)
+    u = x[3::6].repeat(2) + rng.normal(0.0, 0.05, 6)
+    w, solves = exact_accelerations(exact.functions().system, x, u)
+    assert 1 <= solves <= 4
+    ref = np.concatenate([w[9 * j : 9 * j + 3] for j in range(3)])
+    errors = []
+    for eps_v, eps_f in ((1e-2, 100.0), (1e-3, 10.0), (1e-4, 1.0), (1e-5, 0.1)):
+        model = chs.load_model("models/chs_3mbc.toml", overrides={
+            "smoothing.velocity": eps_v, "smoothing.force": eps_f,
+            "smoothing.dolly_velocity": 0.1 * eps_v})
+        xdot = np.array(model.dynamics()(x, u)).ravel()
+        acc = np.concatenate([xdot[6 * j + 3 : 6 * j + 6] for j in range(3)])
+        errors.append(np.max(np.abs(acc - ref)) / np.max(np.abs(ref)))
+    assert errors[-1] < 1e-3
+    assert errors[-1] < errors[0]
+
+
+def test_single_mbc_chain_is_the_one_mbc_model():
+    """N = 1 of the chain builder is the one-MBC model: no pins, no dolly, same accelerations."""
+    single = chs.load_model("models/chs_3mbc.toml", overrides={"n_mbc": 1})
+    alone = chs.load_model("models/mbc_coal_dust.toml")
+    assert single.params.mbcs[0] == alone.params.mbcs[0]
+    rng = np.random.default_rng(2)
+    for _ in range(10):
+        x = np.r_[rng.normal(size=3), rng.uniform(0, 1), rng.normal(0, 0.05, 2)]
+        u = rng.uniform(-1, 1, 2)
+        np.testing.assert_allclose(np.array(single.dynamics()(x, u)),
+                                   np.array(alone.dynamics()(x, u)), rtol=1e-12)
+    assert set(single.output_names) >= {"F_R_1", "M_r_1", "slip_L_1", "dolly_residual"}
+
+
+def test_straight_train_stays_straight():
+    """Equal track speeds: no yaw, no lateral motion, the dollies (nearly) still.
+
+    The load differences between the MBCs leave a force on each dolly below its Coulomb
+    capacity mu (m_D + m_P/2) g, so the exact model keeps the dollies still; the smoothed
+    sign lets them creep like a viscous damper, slower than 0.1 % of the train speed.
+    """
+    res = chs.simulate(TRAIN, TRAIN.initial_state(), [0.6] * 6, 30.0)
+    assert res.success, res.message
+    for j in range(1, 4):
+        assert np.max(np.abs(res.state(f"Y_{j}"))) < 1e-9
+        assert np.max(np.abs(res.state(f"theta_{j}"))) < 1e-9
+    speed = res.state("vx_1")[-1]
+    assert speed == pytest.approx(0.6, rel=0.01)
+    d = TRAIN.params.dolly
+    capacity = d.friction * (d.mass + 0.5 * TRAIN.params.pig.mass) * chs.GRAVITY
+    for k in (2, 3):
+        assert abs(res.outputs[f"v_D_{k}"][-1]) < 1e-3 * speed
+        assert abs(res.outputs[f"f_D_{k}"][-1]) < capacity
+        assert abs(res.outputs[f"N_{k}"][-1]) < 1e-6 * capacity
+
+
+def test_end_zone_friction_form():
+    """Sec. 4.4: mu at the limits is the end-zone value; one zone width inside, +1 % excess."""
+    d = TRAIN.params.dolly
+    assert end_zone_friction(d, d.travel_min) == pytest.approx(
+        d.end_zone_friction + (d.end_zone_friction - d.friction) * math.exp(
+            -END_ZONE_DECAY * (d.travel_max - d.travel_min) / d.end_zone_width), rel=1e-12)
+    mid = 0.5 * (d.travel_min + d.travel_max)
+    assert end_zone_friction(d, mid) == pytest.approx(d.friction, rel=1e-6)
+    inside = end_zone_friction(d, d.travel_max - d.end_zone_width)
+    assert inside - d.friction == pytest.approx(0.01 * (d.end_zone_friction - d.friction),
+                                                rel=1e-6)
+
+
+def test_end_zone_keeps_dolly_inside_travel():
+    """A lead MBC running 1 % ahead drags dolly 2 into its front end zone, which holds it."""
+    x0 = TRAIN.initial_state(speed=0.5, e_d=3.0)
+    res = chs.simulate(TRAIN, x0, [0.505, 0.505, 0.5, 0.5, 0.5, 0.5], 100.0)
+    assert res.success, res.message
+    e_d, mu = res.outputs["e_D_2"], res.outputs["mu_D_2"]
+    d = TRAIN.params.dolly
+    assert e_d.max() > d.travel_max - d.end_zone_width  # it entered the end zone
+    assert e_d.max() < d.travel_max
+    assert mu[-1] > 5 * d.friction  # the end zone, not the plain friction, holds it
+    assert res.outputs["v_D_2"][-1] < 0.5 * res.outputs["v_D_2"][len(e_d) // 4]
+
+
+def test_pin_out_of_reach_is_an_event():
+    """A state whose pin is beyond the pig's reach is reported, never integrated through."""
+    x = TRAIN.initial_state()
+    x[7] += 13.0  # MBC 2 sideways by more than L
+    assert "out of the pig's reach" in TRAIN.check_state(x)
+    with pytest.raises(ValueError, match="reach"):
+        chs.simulate(TRAIN, x, [0.5] * 6, 1.0)
