@@ -1,0 +1,127 @@
+"""Smoke tests of the benchmark scripts: a tiny ``--quick`` run of each writes its files.
+
+No timing is asserted (machines are noisy); only that the JSON rows and the markdown table
+are written with the documented schema.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+@pytest.fixture
+def bench(monkeypatch):
+    """Loader of ``benchmarks/<name>.py`` from its path, with its sibling ``common`` loaded.
+
+    Modules are registered in ``sys.modules`` (undone after the test), as the dataclasses of
+    the scripts need.
+    """
+
+    def load(name: str) -> ModuleType:
+        spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        monkeypatch.setitem(sys.modules, name, module)
+        spec.loader.exec_module(module)
+        return module
+
+    load("common")
+    return load
+
+
+def check_outputs(out: Path, stem: str, required: set[str]) -> list[dict]:
+    """The JSON list of rows has the required keys; meta and markdown exist."""
+    rows = json.loads((out / f"{stem}.json").read_text())
+    assert isinstance(rows, list) and rows
+    for row in rows:
+        assert required <= set(row), required - set(row)
+    meta = json.loads((out / f"{stem}.meta.json").read_text())
+    assert meta["benchmark"] == stem and meta["quick"] is True
+    assert {"python", "casadi", "numpy", "chs_ocp", "cpu"} <= set(meta["machine"])
+    md = (out / f"{stem}.md").read_text()
+    assert md.startswith("## ") and "| --- |" in md
+    assert md.count("\n| ") >= len(rows) + 1  # header and one line per row
+    return rows
+
+
+def test_common_statistics_and_table(bench):
+    common = sys.modules["common"]
+    stats = common.summarize([1.0, 2.0, 3.0, 4.0, 100.0], scale=2.0)
+    assert stats["median"] == 6.0 and stats["min"] == 2.0 and stats["max"] == 200.0
+    assert stats["iqr"] == pytest.approx(4.0) and stats["n"] == 5
+    table = common.markdown_table(
+        [{"a": 1.23456, "b": None}, {"a": float("nan"), "b": "x"}],
+        [common.Column("a", "A", ".2f"), common.Column("b", "B")],
+    )
+    assert table.splitlines() == ["| A | B |", "| --- | --- |", "| 1.23 | — |", "| — | x |"]
+    timings = common.timed_interleaved({"f": lambda: None, "g": lambda: None}, 2, 1e-4)
+    assert set(timings) == {"f", "g"} and timings["f"]["n"] == 2
+
+
+def test_bench_rhs_quick(bench, tmp_path):
+    rows = bench("bench_rhs").main(["--quick", "--out", str(tmp_path)])
+    check_outputs(
+        tmp_path, "rhs",
+        {"variant", "eval_us_median", "eval_us_iqr", "jac_us_median", "max_rel_err"},
+    )
+    by_variant = {r["variant"]: r for r in rows}
+    assert by_variant["closed_form"]["max_rel_err"] == 0.0
+    assert 0.0 < by_variant["gauss8"]["max_rel_err"] < 0.1
+    compiled = [r for r in rows if r["compiled"]]
+    if sys.modules["common"].c_compiler() is not None:
+        assert compiled and compiled[0]["max_abs_diff_vs_interpreted"] < 1e-9
+
+
+def test_bench_rhs_without_compiler(bench, tmp_path):
+    rows = bench("bench_rhs").main(["--quick", "--no-compile", "--out", str(tmp_path)])
+    assert not any(r["compiled"] for r in rows)
+    assert "Compiled variants skipped" in (tmp_path / "rhs.md").read_text()
+
+
+def test_bench_simulate_quick(bench, tmp_path):
+    rows = bench("bench_simulate").main(["--quick", "--out", str(tmp_path)])
+    check_outputs(
+        tmp_path, "simulate",
+        {"model", "method", "wall_s_median", "real_time_factor", "final_pos_err_m",
+         "n_rhs_or_steps"},
+    )
+    assert {(r["model"], r["method"]) for r in rows} >= {
+        ("1 MBC", m) for m in ("cvodes", "idas", "rk4", "collocation")
+    } | {("3-MBC train", "cvodes"), ("3-MBC train", "rk4")}
+    assert all(r["success"] and r["final_pos_err_m"] < 0.1 for r in rows)
+
+
+def test_bench_chain_scaling_quick(bench, tmp_path):
+    rows = bench("bench_chain_scaling").main(["--quick", "--out", str(tmp_path)])
+    check_outputs(tmp_path, "chain_scaling", {"n_mbc", "method", "eval_us"})
+    assert {(r["n_mbc"], r["method"]) for r in rows} == {
+        (1, "smooth"), (1, "exact"), (2, "smooth"), (2, "exact")
+    }
+    for row in rows:
+        assert row["method"] in ("smooth", "exact") and row["eval_us"] > 0
+    assert all(r["solves"] >= 1 for r in rows if r["method"] == "exact")
+    png = (tmp_path / "chain_scaling.png").read_bytes()
+    assert png.startswith(b"\x89PNG")
+    meta = json.loads((tmp_path / "chain_scaling.meta.json").read_text())
+    assert [t["passed"] for t in meta["targets"]][:2] == [None, None]  # N = 4, 8, 32 not run
+
+
+def test_curved_state_is_possible_and_turning(bench):
+    mod = bench("bench_chain_scaling")
+    from chs_ocp import load_model
+
+    model = load_model(mod.MODEL_FILE, overrides={"n_mbc": 4})
+    x = mod.curved_state(model, 0.5, 0.05)
+    assert model.check_state(x) is None
+    assert x[2::6] == pytest.approx([0.0, -0.05, -0.10, -0.15])
+    e_d = [float(v) for v in model.functions().reach(x)[1].full().ravel()]
+    mid = 0.5 * (model.params.dolly.travel_min + model.params.dolly.travel_max)
+    assert e_d == pytest.approx([mid] * 3)
