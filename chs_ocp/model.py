@@ -204,7 +204,8 @@ def check_lift_off(params: ModelParams) -> None:
     """Reject parameters for which the linear pressure is negative at a track end.
 
     Every MBC is checked with its own pin loads (half a pig at the rear pin, dolly plus half a
-    pig at the dolly) with the dolly at both ends of its travel.
+    pig at the dolly) with the dolly at both ends of its travel (the pressure is linear in the
+    dolly position, so the ends are the worst cases).
 
     Parameters
     ----------
@@ -214,30 +215,30 @@ def check_lift_off(params: ModelParams) -> None:
     Raises
     ------
     ModelFileError
-        Naming the file and the key most responsible (CG offset, or the dolly travel).
+        Naming the file and the key responsible: the CG offset (lift-off without pin loads),
+        ``pig.mass`` (with the rear pin load alone), or the dolly travel limit.
     """
     pig_half = 0.5 * params.pig.mass * GRAVITY
     dolly_load = params.dolly.mass * GRAVITY + pig_half
-    n = params.n_mbc
+    source = params.source or "<params>"
+    n_links = params.n_mbc - 1 + int(params.tail)
     for j, m in enumerate(params.mbcs):
         weight = m.mass * GRAVITY
-        if min_end_pressure(m, weight) <= 0.0:
-            key = "mbc.cg_offset_x" if abs(m.cg_offset_x) * m.tread >= abs(
-                m.cg_offset_y) * m.track_length else "mbc.cg_offset_y"
-            raise ModelFileError(
-                params.source or "<params>", key,
-                f"MBC {j + 1}: the CG offset lifts a track end off the ground "
-                f"(linear pressure {min_end_pressure(m, weight):.0f} Pa < 0)",
-            )
-        rear = [(-pig_half, -m.rear_pin_offset)] if j < n - 1 or params.tail else []
-        for e_d in (params.dolly.travel_min, params.dolly.travel_max):
-            loads = rear + ([(-dolly_load, e_d)] if j > 0 else [])
+        rear = [(-pig_half, -m.rear_pin_offset)] if j < n_links else []
+        cases = [("mbc.cg_offset_x" if abs(m.cg_offset_x) / m.track_length
+                  >= abs(m.cg_offset_y) / m.tread else "mbc.cg_offset_y", [], "the CG offset"),
+                 ("pig.mass", rear, "the rear pin load")]
+        if j > 0:
+            cases += [(f"dolly.{limit}", [*rear, (-dolly_load, getattr(params.dolly, limit))],
+                       f"the pin loads with the dolly at its {limit}")
+                      for limit in ("travel_min", "travel_max")]
+        for key, loads, cause in cases:
             pmin = min_end_pressure(m, weight, loads)
             if pmin <= 0.0:
                 raise ModelFileError(
-                    params.source or "<params>", "dolly.travel_max" if j > 0 else "pig.mass",
-                    f"MBC {j + 1}: the pin loads lift a track end off the ground with the "
-                    f"dolly at e_D = {e_d} m (linear pressure {pmin:.0f} Pa < 0)",
+                    source, key,
+                    f"MBC {j + 1}: {cause} lifts a track end off the ground "
+                    f"(linear pressure {pmin:.0f} Pa <= 0 at a track end)",
                 )
 
 
