@@ -1,0 +1,279 @@
+"""The ``chs-ocp`` command line.
+
+::
+
+    chs-ocp simulate FILE [--out DIR] [--set key=value ...] [--method M] [--quiet]
+    chs-ocp run FILE [same options]       # does what the scenario's `run` says
+    chs-ocp show DIR [--animate]          # summary table of a saved run, re-plot into DIR
+
+``simulate`` and ``run`` write into ``results/<scenario name>/`` (or ``--out DIR``):
+``result.npz`` and ``summary.json`` (written first, atomically), the PNG figures and
+``animation.gif``. ``--set key=value`` overrides a scenario value (``simulate.t_final=30``) or,
+with the prefix ``model.``, a model value (``model.terrain.mu_y=0.6``); the value is read as a
+TOML value (``0.6``, ``[1, 2]``, ``"text"``), and as a plain string if it is not one.
+
+Exit codes: 0 success; 1 the run stopped early (e.g. a pig out of reach; everything computed
+so far is written); 2 bad input (missing file, invalid scenario or model key, bad ``--set``),
+reported in one line without traceback; 130 interrupted (Ctrl-C; files already written stay).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+from chs_ocp.model import Model
+from chs_ocp.params import ModelFileError, params_from_dict
+from chs_ocp.plots import ANIMATION_FILE, animate_result, plot_result
+from chs_ocp.results import SUMMARY_FILE, Result, load_result
+from chs_ocp.scenario import RunKind, ScenarioError, load_scenario, run_simulation
+
+__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "main"]
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+RESULTS_DIR = Path("results")
+"""Parent of the default output directories ``results/<scenario name>/``."""
+
+
+class UsageError(Exception):
+    """Bad command-line input (reported in one line, exit code 2)."""
+
+
+def parse_set(item: str) -> tuple[str, object]:
+    """Split ``key=value`` and read the value as TOML (a plain string if it is not TOML).
+
+    Parameters
+    ----------
+    item : str
+        E.g. ``"simulate.t_final=30"`` or ``"model.terrain.mu_y=0.6"``.
+
+    Returns
+    -------
+    tuple
+        ``(key, value)``, e.g. ``("simulate.t_final", 30)``.
+
+    Raises
+    ------
+    UsageError
+        Without ``=`` or with an empty key.
+    """
+    key, sep, text = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise UsageError(f"--set {item!r}: expected key=value, e.g. simulate.t_final=30")
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text.strip()
+    return key, value
+
+
+class _Progress:
+    """``progress(step, t, t_final)`` printing step, simulated and wall time to a stream.
+
+    On a terminal the line is rewritten in place every 0.2 s; otherwise a line is printed
+    every 5 s of wall time.
+    """
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream = stream
+        self.tty = stream.isatty()
+        self.start = time.perf_counter()
+        self.last = -float("inf")
+        self.open_line = False
+
+    def __call__(self, step: int, t: float, t_final: float) -> None:
+        now = time.perf_counter()
+        done = t >= t_final
+        if not done and now - self.last < (0.2 if self.tty else 5.0):
+            return
+        self.last = now
+        line = (f"step {step:6d}  t = {t:8.2f} / {t_final:.2f} s  "
+                f"wall {now - self.start:7.1f} s")
+        end = "\n" if done or not self.tty else ""
+        self.stream.write(f"\r{line}{end}" if self.tty else f"{line}{end}")
+        self.stream.flush()
+        self.open_line = self.tty and not done
+
+    def finish(self) -> None:
+        """End a line left open on a terminal (a run that stopped before ``t_final``)."""
+        if self.open_line:
+            self.stream.write("\n")
+            self.open_line = False
+
+
+def _note(args: argparse.Namespace, text: str) -> None:
+    """A status line on stderr unless ``--quiet``."""
+    if not args.quiet:
+        print(text, file=sys.stderr, flush=True)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """``simulate`` / ``run``: load, run, write everything; the exit code."""
+    sets = dict(parse_set(item) for item in args.set)
+    if args.method is not None:
+        sets["simulate.method"] = args.method
+    scenario = load_scenario(args.file, sets)
+    if args.command == "run" and scenario.run is not RunKind.SIMULATE:
+        raise UsageError(
+            f"{args.file}: run = {scenario.run.value!r} is not implemented yet "
+            f"(available: {RunKind.SIMULATE.value!r})"
+        )
+    model = scenario.load_model()
+    out = Path(args.out) if args.out is not None else RESULTS_DIR / scenario.name
+    _note(args, f"simulating {scenario.name} ({model.params.name}) -> {out}")
+    progress = None if args.quiet else _Progress(sys.stderr)
+    try:
+        result = run_simulation(scenario, model, progress=progress)
+    finally:
+        if progress is not None:
+            progress.finish()
+    result.save(out)
+    _note(args, "writing figures")
+    plot_result(result, model, out)
+    _note(args, "writing animation")
+    animate_result(result, model, out / ANIMATION_FILE)
+    print(summary_table(result, out))
+    if result.stats.get("stop_reason") == "interrupted":
+        return EXIT_INTERRUPTED
+    if not result.success:
+        print(f"chs-ocp: the run stopped early: {result.message}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def _show(args: argparse.Namespace) -> int:
+    """``show``: summary table of a saved run, figures re-drawn into its directory."""
+    directory = Path(args.dir)
+    try:
+        result = load_result(directory)
+    except (FileNotFoundError, ValueError, KeyError, json.JSONDecodeError) as exc:
+        raise UsageError(f"{directory}: not a readable chs-ocp result ({exc})") from exc
+    print(summary_table(result, directory))
+    model = _model_of(result, directory)
+    plot_result(result, model, directory)
+    if args.animate:
+        animate_result(result, model, directory / ANIMATION_FILE)
+    return EXIT_OK
+
+
+def _model_of(result: Result, directory: Path) -> Model:
+    """The model of a saved result, rebuilt from the parameters stored in its summary."""
+    metadata = result.metadata
+    if "model" not in metadata:
+        raise UsageError(f"{directory / SUMMARY_FILE}: key 'metadata.model' missing")
+    return Model(params=params_from_dict(metadata["model"],
+                                         source=str(metadata.get("model_file", "<summary>"))))
+
+
+def _format(value: Any) -> str:
+    """Numbers with 4 significant digits, lists element-wise, None as '-'."""
+    if isinstance(value, list):
+        return ", ".join(_format(v) for v in value)
+    if isinstance(value, bool) or value is None:
+        return "-" if value is None else str(value)
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def summary_table(result: Result, directory: Path) -> str:
+    """The summary of a run as an aligned two-column text table.
+
+    Parameters
+    ----------
+    result : Result
+        A run (fresh or loaded).
+    directory : Path
+        Where its files are.
+
+    Returns
+    -------
+    str
+        Rows: directory, scenario, model, kind, success, message, the main solver
+        statistics, then every metric.
+    """
+    scenario = result.metadata.get("scenario") or {}
+    stats = result.stats
+    rows: list[tuple[str, Any]] = [
+        ("directory", str(directory)),
+        ("scenario", scenario.get("name")),
+        ("model", result.metadata.get("model_name")),
+        ("kind", result.kind),
+        ("success", result.success),
+        ("message", result.message or "-"),
+        *((key, stats[key]) for key in ("method", "stop_reason", "n_intervals", "wall_time_s",
+                                        "real_time_factor") if key in stats),
+        *result.metrics.items(),
+    ]
+    width = max(len(key) for key, _ in rows)
+    return "\n".join(f"{key:<{width}}  {_format(value)}" for key, value in rows)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="chs-ocp",
+        description="Dynamics, simulation and control of continuous haulage systems.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+    for name, text in (("simulate", "simulate a scenario open loop"),
+                       ("run", "do what the scenario's `run` key says")):
+        cmd = commands.add_parser(name, help=text, description=text)
+        cmd.add_argument("file", help="scenario file, e.g. problems/open_loop_turn.toml")
+        cmd.add_argument("--out", metavar="DIR",
+                         help="output directory (default: results/<scenario name>/)")
+        cmd.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                         help="override a scenario key (simulate.t_final=30) or a model key "
+                              "(model.terrain.mu_y=0.6); repeatable; TOML values")
+        cmd.add_argument("--method", help="integration method: cvodes, idas, rk4, collocation "
+                                          "(same as --set simulate.method=...)")
+        cmd.add_argument("--quiet", action="store_true", help="no progress display")
+    show = commands.add_parser("show", help="summary table of a saved run; re-plot into DIR",
+                               description="summary table of a saved run; re-plot into DIR")
+    show.add_argument("dir", help="result directory, e.g. results/open_loop_turn")
+    show.add_argument("--animate", action="store_true", help="also re-draw animation.gif")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code (see the module docstring).
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 success, 1 run stopped early, 2 bad input, 130 interrupted.
+    """
+    parser = _parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse has printed its usage message
+        return EXIT_OK if exc.code == 0 else EXIT_BAD_INPUT
+    try:
+        return _show(args) if args.command == "show" else _run(args)
+    except (UsageError, ScenarioError, ModelFileError) as exc:
+        print(f"chs-ocp: error: {exc}", file=sys.stderr)
+    except OSError as exc:
+        print(f"chs-ocp: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print("chs-ocp: interrupted (files written so far are kept)", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

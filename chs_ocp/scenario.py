@@ -1,0 +1,692 @@
+"""Scenario files (``problems/*.toml``): load, validate, run and summarise.
+
+A scenario names a model file, the initial placement of the train, a track-speed schedule and
+what to run. Schema (SI units, angles in degrees with a ``_deg`` suffix)::
+
+    name = "open_loop_turn"               # required; letters, digits, "_", "-", "."; default
+                                          # output directory results/<name>/
+    description = "..."                   # optional
+    model = "../models/chs_3mbc.toml"     # required; relative to the scenario file
+    run = "simulate"                      # required: simulate | ocp | mpc | linearize
+
+    [model_overrides]                     # optional; dotted model keys, as load_model's
+    "terrain.mu_y" = 0.6                  # overrides (a nested table is flattened to them)
+
+    [initial]                             # optional; every key optional
+    x = 0.0                               # centre of MBC 1 [m]           (default 0)
+    y = 0.0                               #                               (default 0)
+    theta_deg = 0.0                       # heading of the train [deg]    (default 0)
+    speed = 0.0                           # common forward speed [m/s]    (default 0)
+    e_d = 2.0                             # dolly position on MBC 2..N [m] (default: mid travel)
+
+    [simulate]                            # required when run = "simulate"
+    t_final = 60.0                        # [s], > 0
+    dt = 0.05                             # control and output interval [s] (default 0.05)
+    method = "cvodes"                     # optional: cvodes | idas | rk4 | collocation
+
+    [[controls]]                          # required when run = "simulate": knots of the
+    t = 0.0                               # track-speed schedule; t [s] strictly increasing,
+    VtR = [0.6, 0.6, 0.6]                 # the first at 0; VtR, VtL [m/s] one value per MBC
+    VtL = [0.6, 0.6, 0.6]                 # (track speed relative to the hull)
+
+The schedule is linear in time between knots and constant after the last knot. The simulator
+holds the input constant on every interval ``[t_k, t_{k+1})``; :meth:`Scenario.controls_array`
+samples the schedule at the interval **midpoints**, i.e. each row is the mean of the linear
+schedule over its interval when no knot falls inside it (a knot inside an interval is
+resolved to within ``dt``).
+
+``--set`` overrides (:func:`load_scenario` ``sets``): a key starting with ``model.`` is a model
+override (``model.terrain.mu_y = 0.6``, applied over ``[model_overrides]``); any other key
+addresses the scenario as if written in the file (``simulate.t_final = 30``,
+``initial.theta_deg = 90``, ``model = "other.toml"`` relative to the scenario file, or a whole
+``controls`` array). Array elements cannot be addressed one by one.
+
+Every problem is reported as a :class:`ScenarioError` naming the file (``"<file> (--set)"`` for
+values set by ``sets``) and the dotted key: unknown keys, missing keys, wrong types, bad values.
+Errors in the model file or its overrides are :class:`chs_ocp.params.ModelFileError` naming
+the model file (``"<model file> (override)"`` for overrides).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from chs_ocp.model import Model, load_model
+from chs_ocp.results import Result
+from chs_ocp.simulate import DEFAULT_DT, Method, simulate
+
+__all__ = [
+    "ControlKnot",
+    "InitialSpec",
+    "RunKind",
+    "Scenario",
+    "ScenarioError",
+    "SimulateSpec",
+    "load_scenario",
+    "run_simulation",
+    "simulation_metrics",
+    "time_grid",
+]
+
+MODEL_PREFIX = "model."
+"""Prefix of ``--set`` keys that are model overrides."""
+
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+
+
+class ScenarioError(ValueError):
+    """A scenario file (or a ``--set`` override of it) is invalid.
+
+    Parameters
+    ----------
+    source : str
+        Scenario file, ``"<file> (--set)"`` for a value set by an override.
+    key : str
+        Dotted key of the offending value (``""`` for whole-file problems such as bad TOML).
+    detail : str
+        What is wrong, with the unit where there is one.
+    """
+
+    def __init__(self, source: str, key: str, detail: str) -> None:
+        self.source = source
+        self.key = key
+        self.detail = detail
+        where = f"{source}: key '{key}'" if key else source
+        super().__init__(f"{where}: {detail}")
+
+
+class RunKind(StrEnum):
+    """What ``chs-ocp run`` does with a scenario."""
+
+    SIMULATE = "simulate"
+    OCP = "ocp"
+    MPC = "mpc"
+    LINEARIZE = "linearize"
+
+
+@dataclass(frozen=True)
+class InitialSpec:
+    """Initial placement: a straight train, MBC 1 in front (``Model.initial_state``).
+
+    Attributes
+    ----------
+    x, y : float
+        Centre of MBC 1 [m].
+    theta_deg : float
+        Heading of the train [deg].
+    speed : float
+        Common forward speed [m/s].
+    e_d : float or None
+        Dolly position on MBCs 2..N [m]; None: middle of the travel range.
+    """
+
+    x: float = 0.0
+    y: float = 0.0
+    theta_deg: float = 0.0
+    speed: float = 0.0
+    e_d: float | None = None
+
+    def state(self, model: Model) -> np.ndarray:
+        """The initial state (6N,) of ``model``.
+
+        Raises
+        ------
+        ValueError
+            If ``e_d`` is outside the model's dolly travel.
+        """
+        return model.initial_state(
+            x=self.x, y=self.y, theta=math.radians(self.theta_deg), speed=self.speed, e_d=self.e_d
+        )
+
+
+@dataclass(frozen=True)
+class SimulateSpec:
+    """Options of an open-loop simulation.
+
+    Attributes
+    ----------
+    t_final : float
+        Final time [s], > 0.
+    dt : float
+        Control and output interval [s], > 0.
+    method : Method or None
+        Integration method; None: the simulator's default (cvodes).
+    """
+
+    t_final: float
+    dt: float = DEFAULT_DT
+    method: Method | None = None
+
+
+@dataclass(frozen=True)
+class ControlKnot:
+    """One knot of the track-speed schedule.
+
+    Attributes
+    ----------
+    t : float
+        Time [s].
+    VtR, VtL : tuple of float
+        Right and left track speeds relative to the hull, one per MBC [m/s].
+    """
+
+    t: float
+    VtR: tuple[float, ...]
+    VtL: tuple[float, ...]
+
+    def row(self) -> np.ndarray:
+        """Input vector ``[VtR_1, VtL_1, VtR_2, ...]`` (2N,) [m/s]."""
+        return np.column_stack((self.VtR, self.VtL)).ravel()
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario file (schema in the module docstring).
+
+    Attributes
+    ----------
+    name, description : str
+        Name (used for the default output directory) and free text.
+    model_file : Path
+        Model file, resolved against the scenario's folder.
+    run : RunKind
+        What ``chs-ocp run`` does.
+    model_overrides : dict of str to object
+        Dotted model keys (``[model_overrides]`` then the ``model.`` ``--set`` keys).
+    initial : InitialSpec
+        Initial placement.
+    simulate : SimulateSpec or None
+        Simulation options (required when ``run`` is ``"simulate"``).
+    controls : tuple of ControlKnot
+        Track-speed schedule (required when ``run`` is ``"simulate"``).
+    source : Path
+        The scenario file.
+    sets : dict of str to object
+        The ``--set`` overrides that were applied (for provenance).
+    """
+
+    name: str
+    description: str
+    model_file: Path
+    run: RunKind
+    model_overrides: dict[str, object]
+    initial: InitialSpec
+    simulate: SimulateSpec | None
+    controls: tuple[ControlKnot, ...]
+    source: Path
+    sets: dict[str, object] = field(default_factory=dict)
+
+    def error(self, key: str, detail: str) -> ScenarioError:
+        """A :class:`ScenarioError` naming this scenario's file (or ``--set``) and ``key``."""
+        return _error(str(self.source), list(self.sets), key, detail)
+
+    def load_model(self) -> Model:
+        """Load the scenario's model with its overrides (``chs_ocp.model.load_model``).
+
+        Raises
+        ------
+        chs_ocp.params.ModelFileError
+            Invalid model file or override.
+        FileNotFoundError
+            Missing model file or terrain preset.
+        """
+        return load_model(self.model_file, overrides=self.model_overrides)
+
+    def controls_array(self, dt: float, t_final: float, nu: int) -> np.ndarray:
+        """The schedule sampled at the midpoints of the simulator's intervals.
+
+        Parameters
+        ----------
+        dt, t_final : float
+            Interval and final time [s], as passed to ``simulate`` (grid of :func:`time_grid`).
+        nu : int
+            Input dimension 2N of the model.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_steps, nu)
+            Row ``k`` is held on ``[t_k, t_{k+1})``; columns ``VtR_1, VtL_1, VtR_2, ...`` [m/s].
+
+        Raises
+        ------
+        ScenarioError
+            If the schedule has no knots or does not have one speed per MBC of the model.
+        """
+        if not self.controls:
+            raise self.error("controls", "no track-speed schedule given")
+        n_mbc = len(self.controls[0].VtR)
+        if 2 * n_mbc != nu:
+            raise self.error(
+                "controls[0].VtR", f"has {n_mbc} value(s), the model has {nu // 2} MBC(s)"
+            )
+        grid = time_grid(t_final, dt)
+        mid = 0.5 * (grid[:-1] + grid[1:])
+        times = np.array([knot.t for knot in self.controls])
+        rows = np.vstack([knot.row() for knot in self.controls])
+        return np.column_stack([np.interp(mid, times, rows[:, j]) for j in range(nu)])
+
+    def to_dict(self) -> dict[str, Any]:
+        """The validated scenario as a JSON-able dict (same keys as the file, plus provenance).
+
+        Returns
+        -------
+        dict
+            ``name, description, model (resolved path), run, model_overrides, initial,
+            simulate, controls, source, sets``.
+        """
+        sim = self.simulate
+        return {
+            "name": self.name,
+            "description": self.description,
+            "model": str(self.model_file),
+            "run": self.run.value,
+            "model_overrides": dict(self.model_overrides),
+            "initial": {
+                "x": self.initial.x,
+                "y": self.initial.y,
+                "theta_deg": self.initial.theta_deg,
+                "speed": self.initial.speed,
+                "e_d": self.initial.e_d,
+            },
+            "simulate": None
+            if sim is None
+            else {
+                "t_final": sim.t_final,
+                "dt": sim.dt,
+                "method": None if sim.method is None else sim.method.value,
+            },
+            "controls": [
+                {"t": k.t, "VtR": list(k.VtR), "VtL": list(k.VtL)} for k in self.controls
+            ],
+            "source": str(self.source),
+            "sets": dict(self.sets),
+        }
+
+
+def time_grid(t_final: float, dt: float) -> np.ndarray:
+    """Interval grid of ``chs_ocp.simulate.simulate``: ``t_k = k dt``, ending at ``t_final``.
+
+    ``n_steps = ceil(t_final / dt)`` (a ratio within 1e-9 of an integer counts as that
+    integer); the last interval is shortened to end at ``t_final``.
+
+    Parameters
+    ----------
+    t_final, dt : float
+        Final time and interval [s], both > 0.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_steps + 1,)
+        Grid [s].
+    """
+    ratio = t_final / dt
+    nearest = round(ratio)
+    n_steps = max(1, nearest) if math.isclose(ratio, nearest, rel_tol=1e-9) else math.ceil(ratio)
+    grid = np.arange(n_steps + 1, dtype=float) * dt
+    grid[-1] = t_final
+    return grid
+
+
+# --------------------------------------------------------------------------------------------
+# loading and validation
+# --------------------------------------------------------------------------------------------
+
+_TOP_KEYS = ("name", "description", "model", "run", "model_overrides", "initial", "simulate",
+             "controls")
+_INITIAL_KEYS = ("x", "y", "theta_deg", "speed", "e_d")
+_SIMULATE_KEYS = ("t_final", "dt", "method")
+_KNOT_KEYS = ("t", "VtR", "VtL")
+
+
+class _Reader:
+    """Typed access to the raw scenario dictionary, with errors naming file and key."""
+
+    def __init__(self, source: str, set_keys: Sequence[str]) -> None:
+        self.source = source
+        self.set_keys = tuple(set_keys)
+
+    def error(self, key: str, detail: str) -> ScenarioError:
+        """A :class:`ScenarioError` for ``key``, attributed to ``--set`` if it came from one."""
+        return _error(self.source, self.set_keys, key, detail)
+
+    def table(self, data: Any, key: str, allowed: Sequence[str] | None = None) -> dict[str, Any]:
+        """``data`` as a table with only ``allowed`` keys (any keys if None)."""
+        if not isinstance(data, dict):
+            raise self.error(key, f"must be a table, got {type(data).__name__}")
+        for name in data:
+            if allowed is not None and name not in allowed:
+                raise self.error(
+                    _join(key, name), f"unknown key; known keys: {', '.join(allowed)}"
+                )
+        return data
+
+    def value(self, table: dict[str, Any], prefix: str, name: str, kind: Callable, *,
+              default: Any = ..., **rules: Any) -> Any:
+        """``table[name]`` checked by ``kind`` (:meth:`string`, :meth:`number`, ...)."""
+        key = _join(prefix, name)
+        if name not in table:
+            if default is ...:
+                raise self.error(key, "missing key")
+            return default
+        return kind(table[name], key, **rules)
+
+    def string(self, value: Any, key: str) -> str:
+        """A string."""
+        if not isinstance(value, str):
+            raise self.error(key, f"must be a string, got {type(value).__name__} {value!r}")
+        return value
+
+    def number(self, value: Any, key: str, *, positive: bool = False, minimum: float | None = None,
+               unit: str = "") -> float:
+        """A finite real number (ints accepted, bools not), optionally > 0 or >= minimum."""
+        unit_text = f" [{unit}]" if unit else ""
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.error(
+                key, f"must be a number{unit_text}, got {type(value).__name__} {value!r}"
+            )
+        if not math.isfinite(value):
+            raise self.error(key, f"must be finite{unit_text}, got {value!r}")
+        if positive and value <= 0:
+            raise self.error(key, f"must be > 0{unit_text}, got {value!r}")
+        if minimum is not None and value < minimum:
+            raise self.error(key, f"must be >= {minimum:g}{unit_text}, got {value!r}")
+        return float(value)
+
+    def numbers(self, value: Any, key: str, *, unit: str) -> tuple[float, ...]:
+        """A non-empty array of finite numbers."""
+        if not isinstance(value, list) or not value:
+            raise self.error(
+                key, f"must be a non-empty array of numbers [{unit}] (one per MBC), got {value!r}"
+            )
+        return tuple(self.number(v, f"{key}[{i}]", unit=unit) for i, v in enumerate(value))
+
+    def choice(self, value: Any, key: str, *, enum: type[StrEnum]) -> StrEnum:
+        """One of the values of ``enum``."""
+        allowed = ", ".join(repr(m.value) for m in enum)
+        if not isinstance(value, str) or value not in {m.value for m in enum}:
+            raise self.error(key, f"must be one of {allowed}, got {value!r}")
+        return enum(value)
+
+
+def _error(source: str, set_keys: Sequence[str], key: str, detail: str) -> ScenarioError:
+    """A :class:`ScenarioError` for ``key``; the source is ``"<file> (--set)"`` if ``key`` is,
+    lies inside or contains a key of ``set_keys``."""
+    def related(s: str) -> bool:
+        return key == s or key.startswith((f"{s}.", f"{s}[")) or s.startswith(f"{key}.")
+
+    from_set = any(related(s) for s in set_keys)
+    return ScenarioError(f"{source} (--set)" if from_set else source, key, detail)
+
+
+def _join(prefix: str, name: str) -> str:
+    return f"{prefix}.{name}" if prefix else name
+
+
+def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, object]:
+    """Nested tables to dotted keys: ``{"terrain": {"mu_y": 0.6}}`` -> ``{"terrain.mu_y": 0.6}``."""
+    flat: dict[str, object] = {}
+    for name, value in table.items():
+        key = _join(prefix, name)
+        if isinstance(value, dict):
+            flat.update(_flatten(value, key))
+        else:
+            flat[key] = value
+    return flat
+
+
+def _apply_set(data: dict[str, Any], key: str, value: object, reader: _Reader) -> None:
+    """Set the dotted ``key`` of the raw scenario ``data`` to ``value`` (tables are created)."""
+    parts = key.split(".")
+    if not all(parts):
+        raise reader.error(key, "is not a valid dotted key")
+    if parts[0] not in _TOP_KEYS:
+        raise reader.error(
+            key, f"unknown key; known keys: {', '.join(_TOP_KEYS)} (or model.<model key>)"
+        )
+    node = data
+    for depth, part in enumerate(parts[:-1]):
+        child = node.setdefault(part, {})
+        if isinstance(child, list):
+            raise reader.error(
+                ".".join(parts[: depth + 1]), "is an array: --set can only replace it as a whole"
+            )
+        if not isinstance(child, dict):
+            raise reader.error(".".join(parts[: depth + 1]), "is not a table")
+        node = child
+    node[parts[-1]] = value
+
+
+def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = None) -> Scenario:
+    """Load and validate a scenario file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Scenario TOML file (schema in the module docstring).
+    sets : mapping, optional
+        ``--set`` overrides, dotted key -> value (already parsed, e.g. a float): ``model.*``
+        keys are model overrides, the others replace scenario values before validation.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    FileNotFoundError
+        If the scenario file does not exist.
+    ScenarioError
+        Invalid TOML, unknown/missing keys, wrong types or values, a missing model file; the
+        message names the file and the dotted key.
+
+    Examples
+    --------
+    >>> s = load_scenario("problems/mbc_turn.toml", sets={"simulate.t_final": 5.0})
+    >>> s.simulate.t_final
+    5.0
+    """
+    file = Path(path)
+    source = os.fspath(path)
+    with open(file, "rb") as handle:
+        try:
+            data = tomllib.load(handle)
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(source, "", f"invalid TOML: {exc}") from exc
+    sets = dict(sets or {})
+    scenario_sets = {k: v for k, v in sets.items() if not k.startswith(MODEL_PREFIX)}
+    model_sets = {k[len(MODEL_PREFIX):]: v for k, v in sets.items() if k.startswith(MODEL_PREFIX)}
+    reader = _Reader(source, list(scenario_sets))
+    for key, value in scenario_sets.items():
+        _apply_set(data, key, value, reader)
+
+    top = reader.table(data, "", _TOP_KEYS)
+    name = reader.value(top, "", "name", reader.string)
+    if not _NAME.fullmatch(name):
+        raise reader.error(
+            "name", f"must be a plain name (letters, digits, '_', '-', '.'), got {name!r}"
+        )
+    model_file = Path(os.path.normpath(file.parent / reader.value(top, "", "model",
+                                                                  reader.string)))
+    if not model_file.is_file():
+        raise reader.error("model", f"model file not found: {model_file}")
+    run = reader.value(top, "", "run", reader.choice, enum=RunKind)
+    overrides = _flatten(reader.value(top, "", "model_overrides", reader.table, default={}))
+    overrides.update(model_sets)
+
+    initial_table = reader.table(top.get("initial", {}), "initial", _INITIAL_KEYS)
+    length = {"unit": "m"}
+    initial = InitialSpec(
+        x=reader.value(initial_table, "initial", "x", reader.number, default=0.0, **length),
+        y=reader.value(initial_table, "initial", "y", reader.number, default=0.0, **length),
+        theta_deg=reader.value(initial_table, "initial", "theta_deg", reader.number,
+                               default=0.0, unit="deg"),
+        speed=reader.value(initial_table, "initial", "speed", reader.number, default=0.0,
+                           unit="m/s"),
+        e_d=reader.value(initial_table, "initial", "e_d", reader.number, default=None, **length),
+    )
+
+    simulate_spec = None
+    controls: tuple[ControlKnot, ...] = ()
+    if run is RunKind.SIMULATE:
+        for key in ("simulate", "controls"):
+            if key not in top:
+                raise reader.error(key, "missing key (required when run = 'simulate')")
+    if "simulate" in top:
+        sim = reader.value(top, "", "simulate", reader.table, allowed=_SIMULATE_KEYS)
+        simulate_spec = SimulateSpec(
+            t_final=reader.value(sim, "simulate", "t_final", reader.number, positive=True,
+                                 unit="s"),
+            dt=reader.value(sim, "simulate", "dt", reader.number, default=DEFAULT_DT,
+                            positive=True, unit="s"),
+            method=reader.value(sim, "simulate", "method", reader.choice, default=None,
+                                enum=Method),
+        )
+    if "controls" in top:
+        controls = _read_controls(reader, top["controls"])
+
+    return Scenario(
+        name=name,
+        description=reader.value(top, "", "description", reader.string, default=""),
+        model_file=model_file,
+        run=run,
+        model_overrides=overrides,
+        initial=initial,
+        simulate=simulate_spec,
+        controls=controls,
+        source=file,
+        sets=sets,
+    )
+
+
+def _read_controls(reader: _Reader, raw: Any) -> tuple[ControlKnot, ...]:
+    """Validate the ``[[controls]]`` array of knots."""
+    if not isinstance(raw, list) or not raw:
+        raise reader.error("controls", "must be a non-empty array of tables ([[controls]])")
+    knots = []
+    for i, item in enumerate(raw):
+        key = f"controls[{i}]"
+        table = reader.table(item, key, _KNOT_KEYS)
+        knot = ControlKnot(
+            t=reader.value(table, key, "t", reader.number, minimum=0.0, unit="s"),
+            VtR=reader.value(table, key, "VtR", reader.numbers, unit="m/s"),
+            VtL=reader.value(table, key, "VtL", reader.numbers, unit="m/s"),
+        )
+        n_mbc = len(knots[0].VtR) if knots else len(knot.VtR)
+        for side in ("VtR", "VtL"):
+            if len(getattr(knot, side)) != n_mbc:
+                raise reader.error(
+                    f"{key}.{side}",
+                    f"has {len(getattr(knot, side))} values, expected {n_mbc} (one per MBC, "
+                    f"as in controls[0].VtR)",
+                )
+        if i == 0 and knot.t != 0.0:
+            raise reader.error(f"{key}.t", f"the first knot must be at t = 0 s, got {knot.t!r}")
+        if knots and knot.t <= knots[-1].t:
+            raise reader.error(
+                f"{key}.t",
+                f"knot times must increase strictly [s], got {knot.t!r} after {knots[-1].t!r}",
+            )
+        knots.append(knot)
+    return tuple(knots)
+
+
+# --------------------------------------------------------------------------------------------
+# running
+# --------------------------------------------------------------------------------------------
+
+
+def run_simulation(
+    scenario: Scenario,
+    model: Model | None = None,
+    progress: Callable[[int, float, float], None] | None = None,
+) -> Result:
+    """Simulate a scenario open loop under its track-speed schedule.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        With ``simulate`` and ``controls``.
+    model : Model, optional
+        The scenario's model if already loaded (default: ``scenario.load_model()``).
+    progress : callable, optional
+        ``progress(step, t, t_final)``, passed to ``chs_ocp.simulate.simulate``.
+
+    Returns
+    -------
+    Result
+        The simulation, with ``metadata["scenario"]`` (:meth:`Scenario.to_dict`) and
+        ``metrics`` from :func:`simulation_metrics`.
+
+    Raises
+    ------
+    ScenarioError
+        If the scenario has no ``[simulate]`` table, or its initial state or schedule does not
+        fit the model.
+    """
+    sim = scenario.simulate
+    if sim is None:
+        raise scenario.error("simulate", "missing table")
+    model = scenario.load_model() if model is None else model
+    try:
+        x0 = scenario.initial.state(model)
+    except ValueError as exc:
+        raise scenario.error("initial.e_d", str(exc)) from exc
+    controls = scenario.controls_array(sim.dt, sim.t_final, model.nu)
+    result = simulate(model, x0, controls, sim.t_final, dt=sim.dt, method=sim.method,
+                      progress=progress)
+    result.metadata["scenario"] = scenario.to_dict()
+    result.metrics.update(simulation_metrics(result, model))
+    return result
+
+
+def simulation_metrics(result: Result, model: Model) -> dict[str, Any]:
+    """Scalar figures of merit of a train trajectory.
+
+    Parameters
+    ----------
+    result : Result
+        With states ``X_i, Y_i, theta_i`` and outputs ``slip_R_i, slip_L_i`` (and ``e_D_k``
+        for N >= 2).
+    model : Model
+        The model that produced it (dolly travel limits).
+
+    Returns
+    -------
+    dict
+        ``t_end_s``; per MBC (lists in MBC order) ``final_X_m``, ``final_Y_m``,
+        ``final_theta_deg`` and ``max_abs_slip`` [-] (both tracks); for N >= 2 per dolly
+        k = 2..N ``max_dolly_excursion_m`` (max ``|e_D(t) - e_D(0)|``) and the scalar
+        ``min_dolly_margin_m``: the smallest distance of any dolly to a travel limit over
+        the run (negative: beyond it).
+    """
+    n = model.n_mbc
+    mbcs = range(1, n + 1)
+    out = result.outputs
+    metrics: dict[str, Any] = {
+        "t_end_s": float(result.t[-1]),
+        "final_X_m": [float(result.state(f"X_{i}")[-1]) for i in mbcs],
+        "final_Y_m": [float(result.state(f"Y_{i}")[-1]) for i in mbcs],
+        "final_theta_deg": [math.degrees(result.state(f"theta_{i}")[-1]) for i in mbcs],
+        "max_abs_slip": [
+            float(np.max(np.abs(np.concatenate((out[f"slip_R_{i}"], out[f"slip_L_{i}"])))))
+            for i in mbcs
+        ],
+    }
+    if n >= 2:
+        dolly = model.params.dolly
+        e_d = np.column_stack([out[f"e_D_{k}"] for k in range(2, n + 1)])
+        metrics["max_dolly_excursion_m"] = np.max(np.abs(e_d - e_d[0]), axis=0).tolist()
+        metrics["min_dolly_margin_m"] = float(
+            np.min(np.minimum(e_d - dolly.travel_min, dolly.travel_max - e_d))
+        )
+    return metrics

@@ -1,0 +1,166 @@
+"""Tests of the chs-ocp command line and the problem scripts (short runs)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from chs_ocp.cli import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, main, parse_set
+
+ROOT = Path(__file__).resolve().parents[1]
+PROBLEMS = ROOT / "problems"
+SHORT = ["--set", "simulate.t_final=2", "--quiet"]
+COMMON = ["result.npz", "summary.json", "path.png", "speeds.png", "slips.png", "forces.png",
+          "animation.gif"]
+TRAIN = ["dollies.png", "normal_forces.png", "pin_forces.png"]
+# MBC 1 pivots hard while the others stand: dolly 2 leaves its travel after about 2.4 s
+PIVOT = ["--set", "controls=[{t = 0.0, VtR = [1.0, 0.0, 0.0], VtL = [-1.0, 0.0, 0.0]}]",
+         "--set", "initial.speed=0", "--set", "simulate.t_final=5", "--quiet"]
+
+
+def strict_json(path: Path) -> dict:
+    """Parse ``path`` refusing NaN and infinities (not JSON)."""
+    def refuse(name):
+        raise ValueError(f"{path}: non-standard JSON constant {name}")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """``chs-ocp simulate`` on a 2 s version of each shipped scenario: name -> (code, dir)."""
+    out = {}
+    for name in ("mbc_turn", "open_loop_turn"):
+        directory = tmp_path_factory.mktemp(name)
+        out[name] = main(["simulate", str(PROBLEMS / f"{name}.toml"), "--out", str(directory),
+                          *SHORT]), directory
+    return out
+
+
+@pytest.mark.parametrize("name", ["mbc_turn", "open_loop_turn"])
+def test_simulate_writes_every_file(runs, name):
+    code, directory = runs[name]
+    assert code == EXIT_OK
+    expected = COMMON + (TRAIN if name == "open_loop_turn" else [])
+    for file in expected:
+        assert (directory / file).stat().st_size > 0, file
+    summary = strict_json(directory / "summary.json")
+    assert summary["success"] is True
+    meta = summary["metadata"]
+    assert Path(meta["model_file"]).is_file()
+    assert meta["model"]["n_mbc"] == (3 if name == "open_loop_turn" else 1)
+    assert meta["scenario"]["name"] == name
+    assert meta["scenario"]["simulate"]["t_final"] == 2.0
+    assert {"python", "casadi", "numpy"} <= set(meta["software"])
+    metrics = summary["metrics"]
+    assert metrics["t_end_s"] == 2.0
+    assert {"final_X_m", "final_Y_m", "final_theta_deg", "max_abs_slip"} <= set(metrics)
+    assert ("min_dolly_margin_m" in metrics) == (name == "open_loop_turn")
+
+
+def test_show_prints_the_summary_and_replots(runs, capsys):
+    _, directory = runs["open_loop_turn"]
+    (directory / "path.png").unlink()
+    assert main(["show", str(directory)]) == EXIT_OK
+    out = capsys.readouterr().out
+    assert "open_loop_turn" in out and "min_dolly_margin_m" in out
+    assert (directory / "path.png").stat().st_size > 0
+
+
+def test_run_dispatches_to_simulate(tmp_path):
+    assert main(["run", str(PROBLEMS / "mbc_turn.toml"), "--out", str(tmp_path),
+                 "--set", "simulate.t_final=0.5", "--method", "rk4", "--quiet"]) == EXIT_OK
+    assert strict_json(tmp_path / "summary.json")["stats"]["method"] == "rk4"
+
+
+def test_early_stop_writes_everything_and_exits_1(tmp_path, capsys):
+    code = main(["simulate", str(PROBLEMS / "open_loop_turn.toml"), "--out", str(tmp_path),
+                 *PIVOT])
+    assert code == EXIT_FAILED
+    assert "dolly 2" in capsys.readouterr().err
+    for file in COMMON + TRAIN:
+        assert (tmp_path / file).stat().st_size > 0, file
+    summary = strict_json(tmp_path / "summary.json")
+    assert summary["success"] is False and summary["stats"]["stop_reason"] == "event"
+    assert summary["metrics"]["t_end_s"] < 5.0
+
+
+@pytest.mark.parametrize(("args", "named"), [
+    (["simulate", "no_such_file.toml"], "no_such_file.toml"),
+    (["simulate", str(PROBLEMS / "mbc_turn.toml"), "--set", "simulate.tfinal=2"],
+     "simulate.tfinal"),
+    (["simulate", str(PROBLEMS / "mbc_turn.toml"), "--set", "model.terrain.mu_y=-1"],
+     "terrain.mu_y"),
+    (["simulate", str(PROBLEMS / "mbc_turn.toml"), "--set", "model.terrain.bogus=1"],
+     "terrain.bogus"),
+    (["simulate", str(PROBLEMS / "mbc_turn.toml"), "--set", "no-equals-sign"],
+     "no-equals-sign"),
+    (["simulate", str(PROBLEMS / "mbc_turn.toml"), "--method", "euler"], "simulate.method"),
+    (["simulate", str(PROBLEMS / "open_loop_turn.toml"), "--set", "initial.e_d=9"],
+     "initial.e_d"),
+    (["show", "no_such_dir"], "no_such_dir"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, named):
+    out = tmp_path / "out"
+    extra = ["--out", str(out), "--quiet"] if args[0] == "simulate" else []
+    assert main([*args, *extra]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert named in err and "Traceback" not in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_usage_errors_exit_2(capsys):
+    assert main(["fly"]) == EXIT_BAD_INPUT
+    assert main(["simulate"]) == EXIT_BAD_INPUT
+    assert "usage: chs-ocp" in capsys.readouterr().err
+    assert main(["--help"]) == EXIT_OK
+
+
+def test_run_kinds_not_implemented_exit_2(tmp_path, capsys):
+    text = (PROBLEMS / "mbc_turn.toml").read_text().replace('run = "simulate"', 'run = "mpc"')
+    model = (ROOT / "models" / "mbc_coal_dust.toml").as_posix()
+    text = text.replace('model = "../models/mbc_coal_dust.toml"', f'model = "{model}"')
+    path = tmp_path / "mpc.toml"
+    path.write_text(text)
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == EXIT_BAD_INPUT
+    assert "not implemented yet" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("item", "expected"), [
+    ("simulate.t_final=30", ("simulate.t_final", 30)),
+    ("model.terrain.mu_y = 0.6", ("model.terrain.mu_y", 0.6)),
+    ("simulate.method=rk4", ("simulate.method", "rk4")),
+    ('description="a b"', ("description", "a b")),
+    ("controls=[{t = 0.0, VtR = [1], VtL = [1]}]",
+     ("controls", [{"t": 0.0, "VtR": [1], "VtL": [1]}])),
+])
+def test_parse_set_reads_toml_values(item, expected):
+    assert parse_set(item) == expected
+
+
+@pytest.mark.parametrize("name", ["mbc_turn", "open_loop_turn"])
+def test_problem_scripts_run_headless(tmp_path, name):
+    proc = subprocess.run(
+        [sys.executable, str(PROBLEMS / f"{name}.py"), "--out", str(tmp_path), "--t-final", "1"],
+        capture_output=True, text=True, timeout=120, check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "summary.json").is_file() and (tmp_path / "animation.gif").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["mbc_turn", "open_loop_turn"])
+def test_full_scenarios_complete_and_stay_valid(tmp_path, name):
+    assert main(["simulate", str(PROBLEMS / f"{name}.toml"), "--out", str(tmp_path),
+                 "--quiet"]) == EXIT_OK
+    metrics = strict_json(tmp_path / "summary.json")["metrics"]
+    if name == "open_loop_turn":
+        assert metrics["min_dolly_margin_m"] > 0.5
+        assert all(40.0 < h < 50.0 for h in metrics["final_theta_deg"])
+    else:
+        assert abs(metrics["final_theta_deg"][0]) < 5.0
