@@ -15,8 +15,11 @@ from importlib.metadata import PackageNotFoundError, version
 
 from chs_ocp.model import Model, ModelOptions, load_model
 from chs_ocp.params import GRAVITY, ModelFileError, ModelParams, load_params
+from chs_ocp.plots import animate_result, plot_result
 from chs_ocp.results import Result, load_result, software_versions
+from chs_ocp.scenario import Scenario, ScenarioError, load_scenario, run_simulation
 from chs_ocp.simulate import DEFAULT_DT, Method, SimOptions, simulate
+from chs_ocp.steady import steady_state
 
 try:
     __version__ = version("chs-ocp")
@@ -32,11 +35,18 @@ __all__ = [
     "ModelOptions",
     "ModelParams",
     "Result",
+    "Scenario",
+    "ScenarioError",
     "SimOptions",
     "__version__",
+    "animate_result",
     "load_model",
     "load_params",
     "load_result",
+    "load_scenario",
+    "plot_result",
+    "run_simulation",
     "simulate",
     "software_versions",
+    "steady_state",
 ]
