@@ -2,10 +2,11 @@
 
 A steady state of one MBC under constant track speeds is a motion at constant body-frame
 velocity ``[v_x, v_y, omega]`` (straight running, or steady turning on a circle): the velocity
-rows of ``xdot = f(x, u)`` vanish, the pose rows do not. :func:`steady_state` finds it by a
-damped Newton method with the exact CasADi Jacobian. For a chain (N > 1) the same function
-solves the velocity rows at the poses of the guess (a quasi-steady trim: the poses, hence the
-dolly positions, still move).
+rows of ``xdot = f(x, u)`` vanish, the pose rows do not. :func:`steady_state` finds it with
+CasADi's ``rootfinder`` (KINSOL: Newton with the exact Jacobian and a line search,
+:func:`build_rootfinder`), which :mod:`chs_ocp.trim` uses as well. For a chain (N > 1) the
+same function solves the velocity rows at the poses of the guess (a quasi-steady trim: the
+poses, hence the dolly positions, still move; :func:`chs_ocp.trim.trim` is the true one).
 
 The smoothed friction is stiff: ``erf(v / eps)`` acts like a viscous damper of coefficient
 ``mu W / eps`` near zero sliding speed. :func:`jacobian_eigenvalues` and
@@ -26,18 +27,80 @@ from chs_ocp.model import Model
 from chs_ocp.simulate import Controls, SimOptions, simulate
 
 __all__ = [
+    "build_rootfinder",
     "jacobian_eigenvalues",
     "kinematic_guess",
     "rk4_step_limit",
+    "solve_root",
     "stable_step",
     "steady_state",
     "trajectory_error",
 ]
 
-#: Sufficient decrease of the residual norm in the Newton line search (Armijo constant).
-_ARMIJO = 1e-4
-#: Smallest Newton step fraction tried by the line search before giving up.
-_MIN_STEP = 1e-10
+#: CasADi rootfinder plugin of :func:`steady_state` and :func:`solve_root` by default:
+#: SUNDIALS KINSOL, Newton with the exact Jacobian globalized by a line search.
+ROOT_PLUGIN = "kinsol"
+
+
+def build_rootfinder(
+    residual: ca.Function, tol: float, max_iter: int, plugin: str = ROOT_PLUGIN
+) -> ca.Function:
+    """A CasADi rootfinder ``z = rf(z0, p)`` of ``residual(z, p) = 0``.
+
+    Parameters
+    ----------
+    residual : casadi.Function
+        Named ``residual(z, p) -> g`` with ``g`` of the size of ``z`` (a square system).
+    tol : float
+        Absolute tolerance on the residual (max-norm) [units of ``g``].
+    max_iter : int
+        Maximum number of Newton iterations.
+    plugin : {"kinsol", "newton"}
+        ``"kinsol"`` (default): Newton with a line search (the globalization that makes
+        continuation from a nearby root robust); ``"newton"``: CasADi's full-step Newton.
+
+    Returns
+    -------
+    casadi.Function
+        Named after ``residual``; it does not raise when Newton fails to converge: the caller
+        evaluates the residual (:func:`solve_root`).
+    """
+    opts: dict = {"abstol": tol, "max_iter": max_iter, "error_on_fail": False}
+    if plugin == "kinsol":
+        opts |= {"strategy": "linesearch", "print_level": 0}
+    elif plugin != "newton":
+        raise ValueError(f"plugin must be 'kinsol' or 'newton', got {plugin!r}")
+    return ca.rootfinder(f"{residual.name()}_root", plugin, residual, opts)
+
+
+def solve_root(
+    rootfinder: ca.Function, residual: ca.Function, z0, p
+) -> tuple[np.ndarray, float]:
+    """Run a :func:`build_rootfinder` from ``z0`` and report the residual it reached.
+
+    Parameters
+    ----------
+    rootfinder, residual : casadi.Function
+        The rootfinder and its residual function ``g = residual(z, p)``.
+    z0 : array_like, shape (nz,)
+        Starting point.
+    p : array_like, shape (np,)
+        Parameters.
+
+    Returns
+    -------
+    z : numpy.ndarray, shape (nz,)
+        The last iterate (``z0`` if the iteration produced non-finite values).
+    residual : float
+        Max-norm of ``residual(z, p)`` (``inf`` if not finite).
+    """
+    start = np.asarray(z0, dtype=float).ravel()
+    z = np.asarray(rootfinder(start, p), dtype=float).ravel()
+    if not np.all(np.isfinite(z)):
+        z = start
+    g = np.asarray(residual(z, p), dtype=float).ravel()
+    norm = float(np.max(np.abs(g), initial=0.0))
+    return z, norm if math.isfinite(norm) else math.inf
 
 
 def _velocity_indices(n_mbc: int) -> np.ndarray:
@@ -69,6 +132,17 @@ def _velocity_residual(model: Model) -> ca.Function:
     )
 
 
+@functools.lru_cache(maxsize=64)
+def _steady_root(model: Model, tol: float, max_iter: int) -> tuple[ca.Function, ca.Function]:
+    """Residual ``g(v, [pose; u])`` of :func:`steady_state` and its rootfinder (built once)."""
+    fn = _velocity_residual(model)
+    v = ca.SX.sym("v", 3 * model.n_mbc)
+    p = ca.SX.sym("p", 3 * model.n_mbc + model.nu)
+    pose, u = p[: 3 * model.n_mbc], p[3 * model.n_mbc :]
+    residual = ca.Function("steady", [v, p], [fn(v, pose, u)[0]], ["v", "p"], ["g"])
+    return build_rootfinder(residual, tol, max_iter), residual
+
+
 def kinematic_guess(model: Model, u) -> np.ndarray:
     """State of a straight train moving as the tracks command, without slip.
 
@@ -96,7 +170,7 @@ def kinematic_guess(model: Model, u) -> np.ndarray:
 def steady_state(
     model: Model, u, guess=None, tol: float = 1e-10, max_iter: int = 50
 ) -> tuple[np.ndarray, float]:
-    """Velocities at which the body accelerations vanish, by damped Newton.
+    """Velocities at which the body accelerations vanish (CasADi rootfinder).
 
     Parameters
     ----------
@@ -125,47 +199,19 @@ def steady_state(
 
     Notes
     -----
-    Each iteration solves ``J dv = -g`` with the exact Jacobian ``J = dg/dv`` and backtracks
-    (halving) until the residual norm decreases by the Armijo factor. It stops early when no
-    decrease is possible (a non-smooth point) and returns the best state found.
+    The root is found by :func:`build_rootfinder` (CasADi ``rootfinder``, KINSOL: Newton with
+    the exact Jacobian ``dg/dv`` and a line search), built once per ``(model, tol,
+    max_iter)``. At a non-smooth point it stops without converging and the last iterate is
+    returned with its residual.
     """
     track = np.asarray(u, dtype=float).reshape(model.nu)
     x = kinematic_guess(model, track) if guess is None else np.array(guess, dtype=float)
     if x.shape != (model.nx,):
         raise ValueError(f"guess must have shape ({model.nx},), got {x.shape}")
     idx = _velocity_indices(model.n_mbc)
-    pose = np.delete(x, idx)
-    fn = _velocity_residual(model)
-
-    def evaluate(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        g, jac = fn(v, pose, track)
-        return np.asarray(g, dtype=float).ravel(), np.asarray(jac, dtype=float)
-
-    v = x[idx]
-    g, jac = evaluate(v)
-    for _ in range(max_iter):
-        norm = float(np.linalg.norm(g))
-        if np.max(np.abs(g)) <= tol:
-            break
-        try:
-            dv = np.linalg.solve(jac, -g)
-        except np.linalg.LinAlgError:
-            break
-        step = 1.0
-        while step >= _MIN_STEP:
-            trial = v + step * dv
-            g_trial, jac_trial = evaluate(trial)
-            if (
-                np.all(np.isfinite(g_trial))
-                and np.linalg.norm(g_trial) <= (1.0 - _ARMIJO * step) * norm
-            ):
-                break
-            step *= 0.5
-        else:
-            break
-        v, g, jac = trial, g_trial, jac_trial
-    x[idx] = v
-    return x, float(np.max(np.abs(g)))
+    rootfinder, residual = _steady_root(model, float(tol), int(max_iter))
+    x[idx], norm = solve_root(rootfinder, residual, x[idx], np.r_[np.delete(x, idx), track])
+    return x, norm
 
 
 def jacobian_eigenvalues(model: Model, x, u) -> np.ndarray:
