@@ -13,13 +13,18 @@ The public API (DESIGN.md)::
 
 from importlib.metadata import PackageNotFoundError, version
 
+from chs_ocp.errors import InputFileError
+from chs_ocp.mine import MineError, MineLayout
 from chs_ocp.model import Model, ModelOptions, load_model
-from chs_ocp.params import GRAVITY, ModelFileError, ModelParams, load_params
-from chs_ocp.plots import animate_result, plot_result
+from chs_ocp.model_file import ModelFileError, load_params, params_from_dict
+from chs_ocp.params import GRAVITY, ModelParams
+from chs_ocp.plots import plot_result
 from chs_ocp.results import Result, load_result, software_versions
-from chs_ocp.scenario import Scenario, ScenarioError, load_scenario, run_simulation
-from chs_ocp.simulate import DEFAULT_DT, Method, SimOptions, simulate
+from chs_ocp.runs import run_simulation
+from chs_ocp.scenario import Scenario, ScenarioError, load_scenario
+from chs_ocp.simulate import DEFAULT_DT, Method, SimOptions, simulate, time_grid
 from chs_ocp.steady import steady_state
+from chs_ocp.topview import animate_result, draw_train
 
 try:
     __version__ = version("chs-ocp")
@@ -29,7 +34,10 @@ except PackageNotFoundError:  # running from a source tree without installation
 __all__ = [
     "DEFAULT_DT",
     "GRAVITY",
+    "InputFileError",
     "Method",
+    "MineError",
+    "MineLayout",
     "Model",
     "ModelFileError",
     "ModelOptions",
@@ -40,13 +48,16 @@ __all__ = [
     "SimOptions",
     "__version__",
     "animate_result",
+    "draw_train",
     "load_model",
     "load_params",
     "load_result",
     "load_scenario",
+    "params_from_dict",
     "plot_result",
     "run_simulation",
     "simulate",
     "software_versions",
     "steady_state",
+    "time_grid",
 ]

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 import tomllib
@@ -28,13 +29,17 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
+from chs_ocp.errors import InputFileError
 from chs_ocp.model import Model
-from chs_ocp.params import ModelFileError, params_from_dict
-from chs_ocp.plots import ANIMATION_FILE, animate_result, plot_result
+from chs_ocp.model_file import params_from_dict
+from chs_ocp.plots import plot_result
 from chs_ocp.results import SUMMARY_FILE, Result, load_result
-from chs_ocp.scenario import RunKind, ScenarioError, load_scenario, run_simulation
+from chs_ocp.runs import run_simulation, write_outputs
+from chs_ocp.scenario import RunKind, load_scenario
+from chs_ocp.topview import ANIMATION_FILE, animate_result
 
-__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "main"]
+__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "main",
+           "main_for_scenario"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -138,11 +143,7 @@ def _run(args: argparse.Namespace) -> int:
     finally:
         if progress is not None:
             progress.finish()
-    result.save(out)
-    _note(args, "writing figures")
-    plot_result(result, model, out)
-    _note(args, "writing animation")
-    animate_result(result, model, out / ANIMATION_FILE)
+    write_outputs(result, model, out, note=lambda text: _note(args, text))
     print(summary_table(result, out))
     if result.stats.get("stop_reason") == "interrupted":
         return EXIT_INTERRUPTED
@@ -265,7 +266,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_OK if exc.code == 0 else EXIT_BAD_INPUT
     try:
         return _show(args) if args.command == "show" else _run(args)
-    except (UsageError, ScenarioError, ModelFileError) as exc:
+    except (UsageError, InputFileError) as exc:
         print(f"chs-ocp: error: {exc}", file=sys.stderr)
     except OSError as exc:
         print(f"chs-ocp: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
@@ -273,6 +274,53 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("chs-ocp: interrupted (files written so far are kept)", file=sys.stderr)
         return EXIT_INTERRUPTED
     return EXIT_BAD_INPUT
+
+
+def main_for_scenario(path: str | os.PathLike, argv: Sequence[str] | None = None) -> int:
+    """Entry of a problem script: ``chs-ocp run`` on one scenario file, few options.
+
+    ``python problems/<name>.py [--out DIR] [--t-final T] [--set KEY=VALUE ...] [--quiet]`` is
+    ``chs-ocp run problems/<name>.toml`` with the same options (``--t-final T`` is
+    ``--set simulate.t_final=T``); the default output directory is ``results/<name>/``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The scenario file, e.g. ``Path(__file__).with_suffix(".toml")``.
+    argv : sequence of str, optional
+        Arguments without the program name (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit code of :func:`main`.
+    """
+    parser = argparse.ArgumentParser(
+        prog=Path(path).with_suffix(".py").name,
+        description=f"chs-ocp run {Path(path).name}: writes result.npz, summary.json, the "
+                    "figures and animation.gif",
+    )
+    parser.add_argument("--out", metavar="DIR", help="output directory (default: "
+                                                     "results/<scenario name>/)")
+    parser.add_argument("--t-final", type=float, metavar="T",
+                        help="simulate only the first T seconds")
+    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                        help="as chs-ocp run --set")
+    parser.add_argument("--quiet", action="store_true", help="no progress display")
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return EXIT_OK if exc.code == 0 else EXIT_BAD_INPUT
+    forwarded = ["run", str(path)]
+    if args.out is not None:
+        forwarded += ["--out", args.out]
+    if args.t_final is not None:
+        forwarded += ["--set", f"simulate.t_final={args.t_final!r}"]
+    for item in args.set:
+        forwarded += ["--set", item]
+    if args.quiet:
+        forwarded.append("--quiet")
+    return main(forwarded)
 
 
 if __name__ == "__main__":

@@ -53,30 +53,20 @@ from typing import Any, Literal
 
 import numpy as np
 
+from chs_ocp.errors import InputFileError
 from chs_ocp.params import ParameterError
 from chs_ocp.path import Path, Straight, Turn
 
 __all__ = ["MineError", "MineLayout", "layout_from_dict", "path_entry_to_crosscut"]
 
 
-class MineError(ValueError):
+class MineError(InputFileError):
     """A mine table (e.g. ``[mine]`` of a scenario file) is invalid.
 
-    Parameters
-    ----------
-    source : str
-        File (or pseudo-file such as ``"<dict>"``) the table came from.
-    key : str
-        Dotted key of the offending value, e.g. ``"mine.entry_width"``.
-    detail : str
-        What is wrong, with the unit where there is one.
+    The message names the source and the dotted key, e.g.
+    ``"problems/x.toml: key 'mine.entry_width': must be > 0 [m], got -1"`` (see
+    :class:`chs_ocp.errors.InputFileError`).
     """
-
-    def __init__(self, source: str, key: str, detail: str) -> None:
-        self.source = source
-        self.key = key
-        self.detail = detail
-        super().__init__(f"{source}: key '{key}': {detail}")
 
 
 _UNITS = {

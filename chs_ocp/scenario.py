@@ -1,4 +1,4 @@
-"""Scenario files (``problems/*.toml``): load, validate, run and summarise.
+"""Scenario files (``problems/*.toml``): schema, loading and validation (running: ``runs.py``).
 
 A scenario names a model file, the initial placement of the train, a track-speed schedule and
 what to run. Schema (SI units, angles in degrees with a ``_deg`` suffix)::
@@ -43,7 +43,7 @@ addresses the scenario as if written in the file (``simulate.t_final = 30``,
 
 Every problem is reported as a :class:`ScenarioError` naming the file (``"<file> (--set)"`` for
 values set by ``sets``) and the dotted key: unknown keys, missing keys, wrong types, bad values.
-Errors in the model file or its overrides are :class:`chs_ocp.params.ModelFileError` naming
+Errors in the model file or its overrides are :class:`chs_ocp.model_file.ModelFileError` naming
 the model file (``"<model file> (override)"`` for overrides).
 """
 
@@ -61,9 +61,9 @@ from typing import Any
 
 import numpy as np
 
+from chs_ocp.errors import InputFileError
 from chs_ocp.model import Model, load_model
-from chs_ocp.results import Result
-from chs_ocp.simulate import DEFAULT_DT, Method, simulate
+from chs_ocp.simulate import DEFAULT_DT, Method, time_grid
 
 __all__ = [
     "ControlKnot",
@@ -73,9 +73,6 @@ __all__ = [
     "ScenarioError",
     "SimulateSpec",
     "load_scenario",
-    "run_simulation",
-    "simulation_metrics",
-    "time_grid",
 ]
 
 MODEL_PREFIX = "model."
@@ -84,25 +81,13 @@ MODEL_PREFIX = "model."
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputFileError):
     """A scenario file (or a ``--set`` override of it) is invalid.
 
-    Parameters
-    ----------
-    source : str
-        Scenario file, ``"<file> (--set)"`` for a value set by an override.
-    key : str
-        Dotted key of the offending value (``""`` for whole-file problems such as bad TOML).
-    detail : str
-        What is wrong, with the unit where there is one.
+    The source is the scenario file, ``"<file> (--set)"`` for a value set by an override; the
+    key is dotted (``""`` for whole-file problems such as bad TOML); see
+    :class:`chs_ocp.errors.InputFileError`.
     """
-
-    def __init__(self, source: str, key: str, detail: str) -> None:
-        self.source = source
-        self.key = key
-        self.detail = detail
-        where = f"{source}: key '{key}'" if key else source
-        super().__init__(f"{where}: {detail}")
 
 
 class RunKind(StrEnum):
@@ -235,7 +220,7 @@ class Scenario:
 
         Raises
         ------
-        chs_ocp.params.ModelFileError
+        chs_ocp.model_file.ModelFileError
             Invalid model file or override.
         FileNotFoundError
             Missing model file or terrain preset.
@@ -311,30 +296,6 @@ class Scenario:
             "source": str(self.source),
             "sets": dict(self.sets),
         }
-
-
-def time_grid(t_final: float, dt: float) -> np.ndarray:
-    """Interval grid of ``chs_ocp.simulate.simulate``: ``t_k = k dt``, ending at ``t_final``.
-
-    ``n_steps = ceil(t_final / dt)`` (a ratio within 1e-9 of an integer counts as that
-    integer); the last interval is shortened to end at ``t_final``.
-
-    Parameters
-    ----------
-    t_final, dt : float
-        Final time and interval [s], both > 0.
-
-    Returns
-    -------
-    numpy.ndarray, shape (n_steps + 1,)
-        Grid [s].
-    """
-    ratio = t_final / dt
-    nearest = round(ratio)
-    n_steps = max(1, nearest) if math.isclose(ratio, nearest, rel_tol=1e-9) else math.ceil(ratio)
-    grid = np.arange(n_steps + 1, dtype=float) * dt
-    grid[-1] = t_final
-    return grid
 
 
 # --------------------------------------------------------------------------------------------
@@ -598,95 +559,3 @@ def _read_controls(reader: _Reader, raw: Any) -> tuple[ControlKnot, ...]:
             )
         knots.append(knot)
     return tuple(knots)
-
-
-# --------------------------------------------------------------------------------------------
-# running
-# --------------------------------------------------------------------------------------------
-
-
-def run_simulation(
-    scenario: Scenario,
-    model: Model | None = None,
-    progress: Callable[[int, float, float], None] | None = None,
-) -> Result:
-    """Simulate a scenario open loop under its track-speed schedule.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        With ``simulate`` and ``controls``.
-    model : Model, optional
-        The scenario's model if already loaded (default: ``scenario.load_model()``).
-    progress : callable, optional
-        ``progress(step, t, t_final)``, passed to ``chs_ocp.simulate.simulate``.
-
-    Returns
-    -------
-    Result
-        The simulation, with ``metadata["scenario"]`` (:meth:`Scenario.to_dict`) and
-        ``metrics`` from :func:`simulation_metrics`.
-
-    Raises
-    ------
-    ScenarioError
-        If the scenario has no ``[simulate]`` table, or its initial state or schedule does not
-        fit the model.
-    """
-    sim = scenario.simulate
-    if sim is None:
-        raise scenario.error("simulate", "missing table")
-    model = scenario.load_model() if model is None else model
-    try:
-        x0 = scenario.initial.state(model)
-    except ValueError as exc:
-        raise scenario.error("initial.e_d", str(exc)) from exc
-    controls = scenario.controls_array(sim.dt, sim.t_final, model.nu)
-    result = simulate(model, x0, controls, sim.t_final, dt=sim.dt, method=sim.method,
-                      progress=progress)
-    result.metadata["scenario"] = scenario.to_dict()
-    result.metrics.update(simulation_metrics(result, model))
-    return result
-
-
-def simulation_metrics(result: Result, model: Model) -> dict[str, Any]:
-    """Scalar figures of merit of a train trajectory.
-
-    Parameters
-    ----------
-    result : Result
-        With states ``X_i, Y_i, theta_i`` and outputs ``slip_R_i, slip_L_i`` (and ``e_D_k``
-        for N >= 2).
-    model : Model
-        The model that produced it (dolly travel limits).
-
-    Returns
-    -------
-    dict
-        ``t_end_s``; per MBC (lists in MBC order) ``final_X_m``, ``final_Y_m``,
-        ``final_theta_deg`` and ``max_abs_slip`` [-] (both tracks); for N >= 2 per dolly
-        k = 2..N ``max_dolly_excursion_m`` (max ``|e_D(t) - e_D(0)|``) and the scalar
-        ``min_dolly_margin_m``: the smallest distance of any dolly to a travel limit over
-        the run (negative: beyond it).
-    """
-    n = model.n_mbc
-    mbcs = range(1, n + 1)
-    out = result.outputs
-    metrics: dict[str, Any] = {
-        "t_end_s": float(result.t[-1]),
-        "final_X_m": [float(result.state(f"X_{i}")[-1]) for i in mbcs],
-        "final_Y_m": [float(result.state(f"Y_{i}")[-1]) for i in mbcs],
-        "final_theta_deg": [math.degrees(result.state(f"theta_{i}")[-1]) for i in mbcs],
-        "max_abs_slip": [
-            float(np.max(np.abs(np.concatenate((out[f"slip_R_{i}"], out[f"slip_L_{i}"])))))
-            for i in mbcs
-        ],
-    }
-    if n >= 2:
-        dolly = model.params.dolly
-        e_d = np.column_stack([out[f"e_D_{k}"] for k in range(2, n + 1)])
-        metrics["max_dolly_excursion_m"] = np.max(np.abs(e_d - e_d[0]), axis=0).tolist()
-        metrics["min_dolly_margin_m"] = float(
-            np.min(np.minimum(e_d - dolly.travel_min, dolly.travel_max - e_d))
-        )
-    return metrics

@@ -49,7 +49,7 @@ import numpy as np
 
 from chs_ocp.results import Result
 
-__all__ = ["DEFAULT_DT", "Method", "SimOptions", "simulate"]
+__all__ = ["DEFAULT_DT", "Method", "SimOptions", "simulate", "time_grid"]
 
 DEFAULT_DT = 0.05
 """Default output and control interval [s]."""
@@ -208,7 +208,7 @@ def simulate(
     step = DEFAULT_DT if dt is None else dt
     if not (_is_real(step) and math.isfinite(step) and step > 0):
         raise ValueError(f"dt must be a positive finite number [s], got {dt!r}")
-    grid = _time_grid(float(t_final), float(step))
+    grid = time_grid(float(t_final), float(step))
     n_steps = grid.size - 1
     control_at, control_mode = _control_schedule(controls, n_steps, nu)
     check = getattr(model, "check_state", None)
@@ -343,8 +343,22 @@ def _as_vector(value: Any, n: int, name: str) -> np.ndarray:
     return arr.reshape(n).copy()
 
 
-def _time_grid(t_final: float, dt: float) -> np.ndarray:
-    """Output grid ``[0, dt, 2 dt, ..., t_final]`` (n_steps + 1,) [s]."""
+def time_grid(t_final: float, dt: float) -> np.ndarray:
+    """Output and control grid of :func:`simulate`: ``t_k = k dt``, ending at ``t_final``.
+
+    ``n_steps = ceil(t_final / dt)`` (a ratio within 1e-9 of an integer counts as that
+    integer); the last interval is shortened to end at ``t_final``.
+
+    Parameters
+    ----------
+    t_final, dt : float
+        Final time and interval [s], both > 0.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_steps + 1,)
+        Grid [s].
+    """
     ratio = t_final / dt
     nearest = round(ratio)
     n_steps = max(1, nearest) if math.isclose(ratio, nearest, rel_tol=1e-9) else math.ceil(ratio)

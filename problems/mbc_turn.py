@@ -1,45 +1,14 @@
 """One MBC: straight, a turn by a track-speed difference, a pivot, straight (mbc_turn.toml).
 
-Runs headless and writes result.npz, summary.json, the figures and animation.gif::
+Runs headless: ``chs-ocp run problems/mbc_turn.toml`` with the same options. Writes
+result.npz, summary.json, the figures and animation.gif into results/mbc_turn/ (or --out DIR)::
 
-    python problems/mbc_turn.py [--out DIR] [--t-final T]
+    python problems/mbc_turn.py [--out DIR] [--t-final T] [--set KEY=VALUE ...] [--quiet]
 """
 
-from __future__ import annotations
-
-import argparse
-import math
 from pathlib import Path
 
-from chs_ocp.plots import ANIMATION_FILE, animate_result, plot_result
-from chs_ocp.scenario import load_scenario, run_simulation
-
-SCENARIO = Path(__file__).with_suffix(".toml")
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Simulate the scenario, write its files; exit code 0 on success, 1 if it stopped early."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("results") / SCENARIO.stem)
-    parser.add_argument("--t-final", type=float, help="simulate only the first T seconds")
-    args = parser.parse_args(argv)
-    sets = {} if args.t_final is None else {"simulate.t_final": args.t_final}
-
-    scenario = load_scenario(SCENARIO, sets)
-    model = scenario.load_model()
-    result = run_simulation(scenario, model)
-    result.save(args.out)
-    plot_result(result, model, args.out)
-    animate_result(result, model, args.out / ANIMATION_FILE)
-
-    x, y = result.state("X_1")[-1], result.state("Y_1")[-1]
-    heading = math.degrees(result.state("theta_1")[-1])
-    print(f"t = {result.t[-1]:.1f} s: MBC 1 at ({x:.2f}, {y:.2f}) m, heading {heading:.1f} deg, "
-          f"max |slip| {result.metrics['max_abs_slip'][0]:.3f}; files in {args.out}")
-    if not result.success:
-        print(f"stopped early: {result.message}")
-    return 0 if result.success else 1
-
+from chs_ocp.cli import main_for_scenario
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(main_for_scenario(Path(__file__).with_suffix(".toml")))

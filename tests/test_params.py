@@ -12,18 +12,17 @@ from typing import Any
 
 import pytest
 
+from chs_ocp.errors import InputFileError
+from chs_ocp.model_file import ModelFileError, load_params, params_from_dict
 from chs_ocp.params import (
     GRAVITY,
     DollyParams,
     MBCParams,
-    ModelFileError,
     ModelParams,
     ParameterError,
     PigParams,
     SmoothingParams,
     TerrainParams,
-    load_params,
-    params_from_dict,
 )
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -121,10 +120,10 @@ def test_shipped_values() -> None:
     three = load_params(MODELS / "chs_3mbc.toml")
     free = load_params(MODELS / "frictionless_3mbc.toml")
     assert one.n_mbc == 1 and three.n_mbc == 3 and not three.tail
-    assert three.mbc.body_length == 7.6 and three.pig.length == 12.2
+    assert three.mbcs[0].body_length == 7.6 and three.pig.length == 12.2
     assert one.terrain == three.terrain  # inline table == coal-dust preset
     # yaw inertias: uniform box / slender bar (stated in the files)
-    m = three.mbc
+    m = three.mbcs[0]
     assert m.yaw_inertia == pytest.approx(m.mass * (m.body_length**2 + m.body_width**2) / 12,
                                           rel=1e-6)
     assert three.pig.yaw_inertia == pytest.approx(three.pig.mass * three.pig.length**2 / 12,
@@ -239,7 +238,7 @@ def test_replace_and_with_overrides() -> None:
 
 def test_frozen() -> None:
     p = load_params(MODELS / "chs_3mbc.toml")
-    for obj, name in [(p, "n_mbc"), (p.terrain, "mu_y"), (p.mbc, "mass"), (p.pig, "length"),
+    for obj, name in [(p, "n_mbc"), (p.terrain, "mu_y"), (p.mbcs[0], "mass"), (p.pig, "length"),
                       (p.dolly, "friction"), (p.smoothing, "force")]:
         with pytest.raises(dataclasses.FrozenInstanceError):
             setattr(obj, name, 1.0)
@@ -426,7 +425,7 @@ def test_missing_file_is_file_not_found(tmp_path: Path) -> None:
 def test_dataclass_validation(cls: type, kwargs: dict[str, object], field_name: str,
                               unit: str) -> None:
     p = load_params(MODELS / "chs_3mbc.toml")
-    existing = {TerrainParams: p.terrain, MBCParams: p.mbc, PigParams: p.pig,
+    existing = {TerrainParams: p.terrain, MBCParams: p.mbcs[0], PigParams: p.pig,
                 DollyParams: p.dolly, SmoothingParams: p.smoothing}[cls]
     with pytest.raises(ParameterError) as info:
         dataclasses.replace(existing, **kwargs)
@@ -442,7 +441,32 @@ def test_ints_become_floats_and_model_params_checks() -> None:
         p.replace(mbcs=p.mbcs[:2])
     with pytest.raises(ParameterError, match="n_mbc"):
         p.replace(n_mbc=0)
-    built = ModelParams(name="t", n_mbc=2, tail=True, terrain=p.terrain, mbcs=[p.mbc, p.mbc],
+    built = ModelParams(name="t", n_mbc=2, tail=True, terrain=p.terrain,
+                        mbcs=[p.mbcs[0], p.mbcs[0]],
                         pig=p.pig, dolly=p.dolly, smoothing=p.smoothing)
     assert built.source == "" and isinstance(built.mbcs, tuple) and built.n_pig == 2
     assert built == params_from_dict(built.to_dict())
+
+
+def test_input_file_errors_share_one_base_and_message_format():
+    from chs_ocp.mine import MineError, layout_from_dict
+    from chs_ocp.scenario import ScenarioError
+
+    with pytest.raises(ModelFileError) as model_error:
+        params_from_dict(_base(), source="m.toml", overrides={"terrain.mu_y": -1.0})
+    with pytest.raises(MineError) as mine_error:
+        layout_from_dict({"entry_width": 6.0}, source="s.toml")
+    for info in (model_error, mine_error):
+        exc = info.value
+        assert isinstance(exc, InputFileError) and isinstance(exc, ValueError)
+        assert str(exc) == f"{exc.source}: key '{exc.key}': {exc.detail}"
+    assert issubclass(ScenarioError, InputFileError)
+    assert str(InputFileError("f.toml", "", "invalid TOML")) == "f.toml: invalid TOML"
+
+
+def test_moved_loader_names_stay_importable_from_params():
+    import chs_ocp.model_file
+    import chs_ocp.params
+
+    assert chs_ocp.params.load_params is chs_ocp.model_file.load_params
+    assert chs_ocp.params.ModelFileError is chs_ocp.model_file.ModelFileError

@@ -9,8 +9,10 @@ import pytest
 from matplotlib.figure import Figure
 from PIL import Image
 
-from chs_ocp.plots import animate_result, draw_train, plot_result
-from chs_ocp.scenario import load_scenario, run_simulation
+from chs_ocp.plots import plot_result
+from chs_ocp.runs import run_simulation
+from chs_ocp.scenario import load_scenario
+from chs_ocp.topview import animate_result, draw_train
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -62,7 +64,7 @@ def test_draw_train_outlines_match_the_geometry():
     ax = Figure().add_subplot()
     patches = draw_train(ax, model.params, pose, np.array([2.0, 2.0]))
     assert len(patches) == 4 * 3 + 2
-    mbc, pig = model.params.mbc, model.params.pig
+    mbc, pig = model.params.mbcs[0], model.params.pig
     body = patches[0].get_xy()[:4]
     np.testing.assert_allclose(np.ptp(body, axis=0), [mbc.body_length, mbc.body_width])
     bar = patches[-2].get_xy()[:4]  # pig 1: from the dolly on MBC 2 to the pin of MBC 1

@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chs_ocp.scenario import RunKind, ScenarioError, load_scenario, run_simulation, time_grid
-from chs_ocp.simulate import Method
+from chs_ocp.runs import run_simulation
+from chs_ocp.scenario import RunKind, ScenarioError, load_scenario
+from chs_ocp.simulate import Method, time_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "problems").glob("*.toml"))
@@ -118,7 +119,7 @@ def test_sets_override_scenario_and_model(tmp_path):
     assert s.initial.theta_deg == 90.0
     assert s.model_overrides == {"terrain.mu_x": 0.07, "mbc.mass": 22000.0, "terrain.mu_y": 0.6}
     params = s.load_model().params
-    assert (params.terrain.mu_x, params.terrain.mu_y, params.mbc.mass) == (0.07, 0.6, 22000.0)
+    assert (params.terrain.mu_x, params.terrain.mu_y, params.mbcs[0].mass) == (0.07, 0.6, 22000.0)
     assert s.to_dict()["sets"]["simulate.t_final"] == 30
 
 
