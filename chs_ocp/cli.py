@@ -20,6 +20,7 @@ reported in one line without traceback; 130 interrupted (Ctrl-C; files already w
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -30,7 +31,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from chs_ocp.errors import InputFileError
-from chs_ocp.model import Model
+from chs_ocp.model import Model, ModelOptions
 from chs_ocp.model_file import params_from_dict
 from chs_ocp.plots import plot_result
 from chs_ocp.results import SUMMARY_FILE, Result, load_result
@@ -173,8 +174,30 @@ def _model_of(result: Result, directory: Path) -> Model:
     metadata = result.metadata
     if "model" not in metadata:
         raise UsageError(f"{directory / SUMMARY_FILE}: key 'metadata.model' missing")
-    return Model(params=params_from_dict(metadata["model"],
-                                         source=str(metadata.get("model_file", "<summary>"))))
+    params = params_from_dict(metadata["model"],
+                              source=str(metadata.get("model_file", "<summary>")))
+    return Model(params=params, options=_options_of(metadata, directory))
+
+
+def _options_of(metadata: dict, directory: Path) -> ModelOptions:
+    """The model options stored in ``metadata["model_options"]`` (defaults if absent).
+
+    Lists (JSON) become tuples (e.g. ``tail_rail``); keys the current
+    :class:`chs_ocp.chain.ChainOptions` does not know are ignored.
+    """
+    stored = metadata.get("model_options")
+    if stored is None:
+        return ModelOptions()
+    if not isinstance(stored, dict):
+        raise UsageError(f"{directory / SUMMARY_FILE}: key 'metadata.model_options' must be "
+                         f"a table, got {type(stored).__name__}")
+    known = {f.name for f in dataclasses.fields(ModelOptions)}
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in stored.items() if k in known}
+    try:
+        return ModelOptions(**values)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"{directory / SUMMARY_FILE}: key 'metadata.model_options': "
+                         f"{exc}") from exc
 
 
 def _format(value: Any) -> str:

@@ -53,7 +53,8 @@ class _Curve:
 class _Panel:
     """One axes: curves over an index range, a scale, a y label with unit, reference lines.
 
-    ``over`` is ``"mbc"`` (i = 1..N), ``"dolly"`` (k = 2..N) or ``"pig"`` (i = 1..N-1);
+    ``over`` is ``"mbc"`` (i = 1..N), ``"dolly"`` (k = 2..n_pig + 1, the tail dolly N + 1
+    included) or ``"pig"`` (i = 1..n_pig);
     ``limits(params)`` gives dashed horizontal lines ``(value, label)`` in plotted units.
     """
 
@@ -78,8 +79,8 @@ def _travel(params: ModelParams) -> tuple[tuple[float, str], ...]:
 
 
 _FIGURES: dict[str, tuple[int, str, tuple[_Panel, ...]]] = {
-    # file: (minimum number of MBCs, title, panels)
-    "speeds.png": (1, "Speeds", (
+    # file: (minimum number of pigs, title, panels)
+    "speeds.png": (0, "Speeds", (
         _Panel("forward $v_x$ [m/s]", (_Curve("vx_{i}", "MBC {i}"),)),
         _Panel("lateral $v_y$ [m/s]", (_Curve("vy_{i}", "MBC {i}"),)),
         _Panel("yaw rate $\\omega$ [deg/s]", (_Curve("omega_{i}", "MBC {i}"),), scale=_DEG),
@@ -87,11 +88,11 @@ _FIGURES: dict[str, tuple[int, str, tuple[_Panel, ...]]] = {
                                                _Curve("VtL_{i}", "MBC {i} left", "--"))),
         _Panel("track ground [m/s]", _tracks("V_{side}_{i}", "MBC {i}")),
     )),
-    "slips.png": (1, "Track slip", (
+    "slips.png": (0, "Track slip", (
         _Panel("right track slip [-]", (_Curve("slip_R_{i}", "MBC {i}"),)),
         _Panel("left track slip [-]", (_Curve("slip_L_{i}", "MBC {i}"),)),
     )),
-    "forces.png": (1, "Track forces", (
+    "forces.png": (0, "Track forces", (
         _Panel("tractive effort [kN]", _tracks("F_{side}_{i}", "MBC {i}"), scale=_KILO),
         _Panel("resistance $R$ [kN]", _tracks("R_{side}_{i}", "MBC {i}"),
                scale=_KILO),
@@ -100,19 +101,19 @@ _FIGURES: dict[str, tuple[int, str, tuple[_Panel, ...]]] = {
         _Panel("turning $M_r$ [kN m]", (_Curve("M_r_{i}", "MBC {i}"),),
                scale=_KILO),
     )),
-    "dollies.png": (2, "Dollies", (
+    "dollies.png": (1, "Dollies", (
         _Panel("position $e_D$ [m]", (_Curve("e_D_{i}", "dolly on MBC {i}"),),
                over="dolly", limits=_travel),
         _Panel("speed $v_D$ [m/s]", (_Curve("v_D_{i}", "dolly on MBC {i}"),),
                over="dolly"),
     )),
-    "normal_forces.png": (2, "Dolly loads", (
+    "normal_forces.png": (1, "Dolly loads", (
         _Panel("normal force $N$ [kN]", (_Curve("N_{i}", "dolly on MBC {i}"),),
                over="dolly", scale=_KILO),
         _Panel("moment $T$ [kN m]", (_Curve("T_{i}", "dolly on MBC {i}"),),
                over="dolly", scale=_KILO),
     )),
-    "pin_forces.png": (2, "Pin forces (global frame; pig i joins MBC i and MBC i+1)", (
+    "pin_forces.png": (1, "Pin forces (global frame; pig i joins MBC i and MBC i+1)", (
         _Panel("pig on MBC $F_{PM,x}$ [kN]", (_Curve("F_PM_x_{i}", "pig {i}"),), over="pig",
                scale=_KILO),
         _Panel("pig on MBC $F_{PM,y}$ [kN]", (_Curve("F_PM_y_{i}", "pig {i}"),), over="pig",
@@ -125,9 +126,10 @@ _FIGURES: dict[str, tuple[int, str, tuple[_Panel, ...]]] = {
 }
 
 
-def _indices(over: str, n_mbc: int) -> range:
-    return {"mbc": range(1, n_mbc + 1), "dolly": range(2, n_mbc + 1),
-            "pig": range(1, n_mbc)}[over]
+def _indices(over: str, params: ModelParams) -> range:
+    """MBCs 1..N, dollies 2..n_pig + 1 (the tail dolly N + 1 included), pigs 1..n_pig."""
+    return {"mbc": range(1, params.n_mbc + 1), "dolly": range(2, params.n_pig + 2),
+            "pig": range(1, params.n_pig + 1)}[over]
 
 
 def _series(result: Result, name: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -148,12 +150,15 @@ def _time_figure(result: Result, params: ModelParams, title: str,
     fig = new_figure((9.0, 0.8 + 2.0 * len(panels)))
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
     for ax, panel in zip(axes, panels, strict=True):
-        for i in _indices(panel.over, params.n_mbc):
+        for i in _indices(panel.over, params):
             for curve in panel.curves:
                 data = _series(result, curve.name.format(i=i))
                 if data is not None:
-                    ax.plot(data[0], panel.scale * data[1], curve.style, color=mbc_colour(i),
-                            label=curve.label.format(i=i))
+                    label = curve.label.format(i=i)
+                    if i > params.n_mbc:  # the tail dolly, on the rail
+                        label = label.replace(f"dolly on MBC {i}", "tail dolly")
+                    ax.plot(data[0], panel.scale * data[1], curve.style,
+                            color=mbc_colour(min(i, params.n_mbc)), label=label)
         for value, label in panel.limits(params) if panel.limits else ():
             ax.axhline(value, color="k", linestyle="--", linewidth=0.9, label=label or None)
         ax.set_ylabel(panel.ylabel)
@@ -183,16 +188,16 @@ def plot_result(result: Result, model: Model, out_dir: str | os.PathLike,
     Returns
     -------
     list of Path
-        ``path.png``, ``speeds.png``, ``slips.png``, ``forces.png`` and for N >= 2
-        ``dollies.png``, ``normal_forces.png``, ``pin_forces.png``.
+        ``path.png``, ``speeds.png``, ``slips.png``, ``forces.png`` and with pigs (N >= 2 or
+        ``tail``) ``dollies.png``, ``normal_forces.png``, ``pin_forces.png``.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     params = model.params
     with mpl.rc_context(STYLE):
-        written = [save_png(path_figure(result, params, background), out / "path.png")]
-        for name, (min_mbc, what, panels) in _FIGURES.items():
-            if params.n_mbc >= min_mbc:
+        written = [save_png(path_figure(result, model, background), out / "path.png")]
+        for name, (min_pig, what, panels) in _FIGURES.items():
+            if params.n_pig >= min_pig:
                 fig = _time_figure(result, params, figure_title(result, params, what), panels)
                 written.append(save_png(fig, out / name))
     return written

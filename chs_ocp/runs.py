@@ -76,22 +76,24 @@ def simulation_metrics(result: Result, model: Model) -> dict[str, Any]:
     Parameters
     ----------
     result : Result
-        With states ``X_i, Y_i, theta_i`` and outputs ``slip_R_i, slip_L_i`` (and ``e_D_k``
-        for N >= 2).
+        With states ``X_i, Y_i, theta_i`` and outputs ``slip_R_i, slip_L_i``, ``e_D_k`` for
+        every dolly and ``dolly_residual``.
     model : Model
-        The model that produced it (dolly travel limits).
+        The model that produced it (dolly travel limits, tail).
 
     Returns
     -------
     dict
         ``t_end_s``; per MBC (lists in MBC order) ``final_X_m``, ``final_Y_m``,
-        ``final_theta_deg`` and ``max_abs_slip`` [-] (both tracks); for N >= 2 per dolly
-        k = 2..N ``max_dolly_excursion_m`` (max ``|e_D(t) - e_D(0)|``) and the scalar
-        ``min_dolly_margin_m``: the smallest distance of any dolly to a travel limit over
-        the run (negative: beyond it).
+        ``final_theta_deg`` and ``max_abs_slip`` [-] (both tracks); with pigs (N >= 2 or a
+        tail) per dolly k = 2..n_pig + 1 (the tail dolly N + 1 last) ``max_dolly_excursion_m``
+        (max ``|e_D(t) - e_D(0)|``) and the scalar ``min_dolly_margin_m``: the smallest
+        distance of any dolly to a travel limit over the run (negative: beyond it); and
+        ``max_dolly_residual_N``, the largest change of a dolly normal force in the last
+        Newton step of the smoothed ``|N|`` problem (``dolly_residual``; 0 when converged).
     """
-    n = model.n_mbc
-    mbcs = range(1, n + 1)
+    params = model.params
+    mbcs = range(1, params.n_mbc + 1)
     out = result.outputs
     metrics: dict[str, Any] = {
         "t_end_s": float(result.t[-1]),
@@ -103,13 +105,15 @@ def simulation_metrics(result: Result, model: Model) -> dict[str, Any]:
             for i in mbcs
         ],
     }
-    if n >= 2:
-        dolly = model.params.dolly
-        e_d = np.column_stack([out[f"e_D_{k}"] for k in range(2, n + 1)])
+    if params.n_pig:
+        dolly = params.dolly
+        e_d = np.column_stack([out[f"e_D_{k}"] for k in range(2, params.n_pig + 2)])
         metrics["max_dolly_excursion_m"] = np.max(np.abs(e_d - e_d[0]), axis=0).tolist()
         metrics["min_dolly_margin_m"] = float(
             np.min(np.minimum(e_d - dolly.travel_min, dolly.travel_max - e_d))
         )
+    if "dolly_residual" in out:
+        metrics["max_dolly_residual_N"] = float(np.max(np.abs(out["dolly_residual"])))
     return metrics
 
 

@@ -27,7 +27,14 @@ Methods (:class:`Method`):
     SUNDIALS IDAS, adaptive BDF for the same ODE (an independent check of CVODES).
 ``"rk4"``
     Classical fixed-step Runge-Kutta of order 4 (CasADi plugin ``rk``), ``substeps`` steps per
-    interval. Cheap and deterministic; only for non-stiff models or small steps.
+    interval. Cheap and deterministic; only for non-stiff models or small steps. By default
+    (``SimOptions.substeps`` None) the step is chosen from the stiffness at the start: the
+    spectral radius ``rho`` of the Jacobian ``df/dx`` at ``(x0, u(0))`` gives
+    ``h = min(2 / rho, 2.5 ms)`` (RK4 is stable on the negative real axis up to
+    ``h |lambda| = 2.79``; at ``2 / rho`` the stiffest mode is also damped accurately). A train
+    near rest with the dolly scale ``dolly_velocity = 1e-4 m/s`` has a dolly stick mode near
+    ``-4e3 1/s``, hence steps of about 0.5 ms; a model that becomes stiffer later in the run
+    needs ``substeps`` set explicitly, or cvodes.
 ``"collocation"``
     Fixed-step implicit Radau IIA collocation of degree 3 (order 5, L-stable; CasADi plugin
     ``collocation``), ``substeps`` steps per interval. Suited to the stiff smoothed friction
@@ -36,6 +43,7 @@ Methods (:class:`Method`):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import time
@@ -49,7 +57,7 @@ import numpy as np
 
 from chs_ocp.results import Result
 
-__all__ = ["DEFAULT_DT", "Method", "SimOptions", "simulate", "time_grid"]
+__all__ = ["DEFAULT_DT", "Method", "SimOptions", "simulate", "spectral_radius", "time_grid"]
 
 DEFAULT_DT = 0.05
 """Default output and control interval [s]."""
@@ -81,6 +89,10 @@ _DEFAULT_MAX_STEP = {Method.RK4: 2.5e-3, Method.COLLOCATION: 1.0e-2}
 
 _COLLOCATION_DEGREE = 3
 
+# Default rk4 step: h = _RK4_STABLE_STEP / spectral radius of df/dx at the start (capped at
+# _DEFAULT_MAX_STEP); RK4's real stability limit is h |lambda| = 2.785.
+_RK4_STABLE_STEP = 2.0
+
 
 @dataclass(frozen=True)
 class SimOptions:
@@ -94,8 +106,10 @@ class SimOptions:
         Absolute tolerance of the adaptive methods, in the units of each state.
     substeps : int or None
         Internal steps per output interval of the fixed-step methods (rk4, collocation).
-        None chooses ``ceil(dt / h_max)`` with ``h_max`` = 2.5 ms for rk4 and 10 ms for
-        collocation. Ignored by the adaptive methods.
+        None chooses ``ceil(dt / h)``: for collocation ``h`` = 10 ms; for rk4
+        ``h = min(2 / rho, 2.5 ms)`` with ``rho`` the spectral radius of the Jacobian of
+        ``model.dynamics()`` with respect to ``x`` at ``(x0, u(0))`` (see the module
+        docstring). Ignored by the adaptive methods.
     max_num_steps : int
         Maximum number of internal steps of the adaptive methods per output interval; the
         integrator fails (and the simulation stops) beyond it.
@@ -176,10 +190,11 @@ def simulate(
         ``kind="simulation"``. ``t`` (n,) [s]; ``x`` (n, nx); ``u`` (n, nu), row ``k`` the
         input applied on ``[t_k, t_{k+1})`` and the last row repeating the last applied input;
         ``outputs`` name -> (n,) evaluated at ``(x[k], u[k])``. ``stats`` holds ``method``,
-        ``dt``, ``substeps``, ``reltol``, ``abstol``, ``n_steps`` (planned), ``n_intervals``
-        (done), ``stop_reason`` (``"completed"``, ``"event"``, ``"solver_failure"``,
-        ``"non_finite_state"``, ``"non_finite_control"`` or ``"interrupted"``),
-        ``wall_time_s`` (time loop, integrator and controller), ``integrator_time_s``,
+        ``dt``, ``substeps`` and ``step_s`` (fixed-step methods), ``reltol``, ``abstol``,
+        ``n_steps`` (planned), ``n_intervals`` (done), ``stop_reason`` (``"completed"``,
+        ``"event"``, ``"solver_failure"``, ``"non_finite_state"``, ``"non_finite_control"`` or
+        ``"interrupted"``), ``wall_time_s`` (time loop, integrator and controller),
+        ``integrator_time_s``,
         ``controller_time_s``, ``real_time_factor`` (simulated time / ``wall_time_s``) and
         ``integrator`` (summed CasADi counters, e.g. ``nsteps``).
 
@@ -219,20 +234,27 @@ def simulate(
     if progress is not None and not callable(progress):
         raise ValueError("progress must be a callable progress(step, t, t_final) or None")
 
-    substeps = _substeps(meth, float(step), opts)
-    integ = _build_integrator(model.dynamics(), meth, substeps, opts)
-
     xs, us = [x_init], []
     stop_reason, message, solver_error = "completed", "", None
     counters: dict[str, int] = {}
     t_integ = t_ctrl = 0.0
     wall_start = time.perf_counter()
+    # the first input is needed for the default rk4 step, so it is evaluated before the loop
+    u_first = control_at(0, float(grid[0]), x_init.copy())
+    t_ctrl = time.perf_counter() - wall_start
+    tic = time.perf_counter()
+    substeps = _substeps(meth, float(step), opts, model.dynamics(), x_init, u_first)
+    integ = _build_integrator(model.dynamics(), meth, substeps, opts)
+    wall_start += time.perf_counter() - tic  # building is not part of the time loop
     try:
         for k in range(n_steps):
             t0, t1 = float(grid[k]), float(grid[k + 1])
-            tic = time.perf_counter()
-            u = control_at(k, t0, xs[-1].copy())
-            t_ctrl += time.perf_counter() - tic
+            if k == 0:
+                u = u_first
+            else:
+                tic = time.perf_counter()
+                u = control_at(k, t0, xs[-1].copy())
+                t_ctrl += time.perf_counter() - tic
             us.append(u)
             if not np.all(np.isfinite(u)):
                 stop_reason = "non_finite_control"
@@ -276,6 +298,7 @@ def simulate(
         "method": meth.value,
         "dt": float(step),
         "substeps": substeps,
+        "step_s": None if substeps is None else float(step) / substeps,
         "reltol": opts.reltol,
         "abstol": opts.abstol,
         "max_num_steps": opts.max_num_steps,
@@ -295,6 +318,7 @@ def simulate(
         "model_name": params.name,
         "model_file": str(params.source),
         "model": params.to_dict(),
+        "model_options": _options_dict(model),
         "x0": x_init.tolist(),
         "controls": control_mode,
         "t_final": float(t_final),
@@ -402,13 +426,61 @@ def _control_schedule(
     )
 
 
-def _substeps(method: Method, dt: float, options: SimOptions) -> int | None:
+def _substeps(method: Method, dt: float, options: SimOptions, dynamics: ca.Function,
+              x0: np.ndarray, u0: np.ndarray) -> int | None:
     """Internal steps per interval of a fixed-step method (None for adaptive methods)."""
     if method not in _DEFAULT_MAX_STEP:
         return None
     if options.substeps is not None:
         return options.substeps
-    return max(1, math.ceil(dt / _DEFAULT_MAX_STEP[method] - 1e-9))
+    h = _DEFAULT_MAX_STEP[method]
+    if method is Method.RK4:
+        rho = spectral_radius(dynamics, x0, u0)
+        if math.isfinite(rho) and rho > 0.0:
+            h = min(h, _RK4_STABLE_STEP / rho)
+    return max(1, math.ceil(dt / h - 1e-9))
+
+
+def spectral_radius(dynamics: ca.Function, x: np.ndarray, u: np.ndarray) -> float:
+    """Largest ``|lambda|`` of the Jacobian ``df/dx`` of ``xdot = f(x, u)`` at a point [1/s].
+
+    Parameters
+    ----------
+    dynamics : casadi.Function
+        ``xdot = f(x, u)`` with named inputs ``'x'``, ``'u'`` and output ``'xdot'``.
+    x : numpy.ndarray, shape (nx,)
+        State.
+    u : numpy.ndarray, shape (nu,)
+        Input.
+
+    Returns
+    -------
+    float
+        ``max |eig(df/dx)|``; NaN if the Jacobian is not finite (e.g. a non-finite input).
+    """
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
+        return math.nan
+    try:
+        f = dynamics.expand()
+        sym = ca.SX.sym
+    except RuntimeError:  # MX function with calls that cannot be expanded
+        f = dynamics
+        sym = ca.MX.sym
+    xs, us = sym("x", f.size1_in("x")), sym("u", f.size1_in("u"))
+    jac = ca.Function("jac_x", [xs, us], [ca.jacobian(f(x=xs, u=us)["xdot"], xs)])
+    matrix = np.asarray(jac(x, u), dtype=float)
+    if not np.all(np.isfinite(matrix)):
+        return math.nan
+    return float(np.max(np.abs(np.linalg.eigvals(matrix))))
+
+
+def _options_dict(model: Any) -> dict[str, Any] | None:
+    """``dataclasses.asdict(model.options)`` (JSON-able), None for a model without options."""
+    options = getattr(model, "options", None)
+    if options is None or not dataclasses.is_dataclass(options):
+        return None
+    return {k: list(v) if isinstance(v, tuple) else v
+            for k, v in dataclasses.asdict(options).items()}
 
 
 def _build_integrator(

@@ -71,3 +71,56 @@ def test_draw_train_outlines_match_the_geometry():
     pin_x = pose[0, 0] - mbc.rear_pin_offset
     np.testing.assert_allclose([bar[:, 0].max(), np.ptp(bar[:, 0]), np.ptp(bar[:, 1])],
                                [pin_x, pig.length, pig.width])
+
+
+@pytest.fixture(scope="module")
+def tail_run():
+    """A 1 s pull-away of the 3-MBC train whose last pig rides on a fixed rail."""
+    from chs_ocp import load_model, simulate
+
+    model = load_model(ROOT / "models" / "chs_3mbc.toml", overrides={"tail": True})
+    model = model.with_tail_rail(-5.0, 2.0, 0.3)
+    result = simulate(model, model.initial_state(), [0.2] * 6, 1.0)
+    assert result.success, result.message
+    return result, model
+
+
+def test_tail_pig_dolly_and_rail_are_drawn(tail_run):
+    result, model = tail_run
+    params = model.params
+    rail = model.options.tail_rail
+    pose = result.x[-1].reshape(3, 6)[:, :3]
+    e_d = np.array([result.outputs[f"e_D_{k}"][-1] for k in (2, 3, 4)])
+    ax = Figure().add_subplot()
+    patches = draw_train(ax, params, pose, e_d, rail=rail)
+    assert len(patches) == 4 * 3 + params.n_pig + 2
+    u = np.array([np.cos(rail[2]), np.sin(rail[2])])
+    tail_dolly = np.asarray(rail[:2]) + e_d[2] * u
+    pin = pose[2, :2] - params.mbcs[2].rear_pin_offset * np.array([np.cos(pose[2, 2]),
+                                                                     np.sin(pose[2, 2])])
+    bar = patches[4 * 3 + 2].get_xy()[:4]  # pig 3: tail dolly -> pin of MBC 3
+    np.testing.assert_allclose(bar.mean(axis=0), 0.5 * (tail_dolly + pin), atol=1e-9)
+    rail_bar, dolly = (p.get_xy()[:4] for p in patches[-2:])
+    ends = np.asarray(rail[:2]) + np.outer((params.dolly.travel_min, params.dolly.travel_max), u)
+    np.testing.assert_allclose(rail_bar.mean(axis=0), ends.mean(axis=0), atol=1e-9)
+    np.testing.assert_allclose(dolly.mean(axis=0), tail_dolly, atol=1e-9)
+
+
+def test_tail_dolly_is_in_the_time_series_and_the_metrics(tail_run, tmp_path):
+    from chs_ocp.plots import _indices
+    from chs_ocp.runs import simulation_metrics
+
+    result, model = tail_run
+    assert list(_indices("dolly", model.params)) == [2, 3, 4]
+    assert list(_indices("pig", model.params)) == [1, 2, 3]
+    files = plot_result(result, model, tmp_path)
+    assert {"dollies.png", "normal_forces.png", "pin_forces.png"} <= {f.name for f in files}
+    metrics = simulation_metrics(result, model)
+    assert len(metrics["max_dolly_excursion_m"]) == 3
+    e_tail = result.outputs["e_D_4"]
+    dolly = model.params.dolly
+    tail_margin = np.min(np.minimum(e_tail - dolly.travel_min, dolly.travel_max - e_tail))
+    assert metrics["min_dolly_margin_m"] <= tail_margin
+    assert metrics["max_dolly_residual_N"] == pytest.approx(
+        np.max(np.abs(result.outputs["dolly_residual"])))
+    animate_result(result, model, tmp_path / "a.gif", max_frames=3)
