@@ -36,7 +36,9 @@ the 2^(N-1) sign patterns as the seed does.
 
 End-zone friction (sec. 4.4, Fig. 4.8 missing): ``mu(e) = mu + (mu_end - mu) (exp(-k (e -
 e_min)/w) + exp(-k (e_max - e)/w))`` with ``k = ln 100``: the coefficient reaches
-``mu_end`` at a travel limit and its excess falls to 1% one zone width ``w`` inside.
+``mu_end`` at a travel limit and its excess falls to 1% one zone width ``w`` inside. Beyond a
+limit (where a simulation stops anyway) it keeps growing up to 100 times ``mu_end`` one zone
+width outside, and is constant further out, so that an optimizer's trial points stay finite.
 """
 
 from __future__ import annotations
@@ -128,9 +130,10 @@ def input_names(n_mbc: int) -> tuple[str, ...]:
     return tuple(f"{s}_{i}" for i in range(1, n_mbc + 1) for s in mbc.INPUT_NAMES)
 
 
-_MBC_OUTPUTS = (*TRACK_FORCE_OUTPUTS, "V_R", "V_L")
-_LINK_OUTPUTS = ("theta_P", "e_D", "v_D", "N", "T", "mu_D", "f_D",
-                 "F_PM_x", "F_PM_y", "F_DP_x", "F_DP_y")
+#: Outputs of a link and whether they are indexed by the dolly (k = i + 1) or the pig (i).
+_LINK_OUTPUTS = (("theta_P", False), ("e_D", True), ("v_D", True), ("N", True), ("T", True),
+                 ("mu_D", True), ("f_D", True), ("F_PM_x", False), ("F_PM_y", False),
+                 ("F_DP_x", False), ("F_DP_y", False))
 
 
 def output_names(n_mbc: int, tail: bool = False) -> tuple[str, ...]:
@@ -148,15 +151,32 @@ def output_names(n_mbc: int, tail: bool = False) -> tuple[str, ...]:
     Last, ``dolly_residual`` [N]: the change of ``N`` in the last Newton step of the ``|N|``
     problem (0 when converged).
     """
-    names = [f"{s}_{i}" for i in range(1, n_mbc + 1) for s in _MBC_OUTPUTS]
+    names = [f"{s}_{i}" for i in range(1, n_mbc + 1) for s in TRACK_FORCE_OUTPUTS]
     for i in range(1, n_mbc + int(tail)):
-        for s in _LINK_OUTPUTS:
-            if s == "T" and i == n_mbc:
-                continue
-            idx = i + 1 if s in ("e_D", "v_D", "N", "T", "mu_D", "f_D") else i
-            names.append(f"{s}_{idx}")
+        names += [f"{s}_{i + 1 if by_dolly else i}" for s, by_dolly in _link_outputs(i == n_mbc)]
     names.append("dolly_residual")
     return tuple(names)
+
+
+def _link_outputs(tail: bool) -> tuple[tuple[str, bool], ...]:
+    """Outputs of one link (the tail dolly has no torque ``T``: the rail holds its heading)."""
+    return tuple(item for item in _LINK_OUTPUTS if not (tail and item[0] == "T"))
+
+
+def pin_loads(params: ModelParams, j: int, e_d=None) -> list:
+    """Vertical pin loads ``(F_z, x)`` on MBC ``j`` (0-based), for :func:`terrain.pressure`.
+
+    Half a pig at the rear pin (if pig ``j+1`` exists, the tail pig included), and the dolly
+    plus half a pig at the dolly position ``e_d`` (MBC 2..N; ``e_d`` float or SX) [N, m].
+    """
+    m = params.mbcs[j]
+    half_pig = 0.5 * params.pig.mass * GRAVITY
+    loads = []
+    if j < params.n_mbc - 1 + int(params.tail):
+        loads.append((-half_pig, -m.rear_pin_offset))
+    if j > 0:
+        loads.append((-(params.dolly.mass * GRAVITY + half_pig), e_d))
+    return loads
 
 
 def end_zone_friction(dolly: DollyParams, e_d):
@@ -175,11 +195,12 @@ def end_zone_friction(dolly: DollyParams, e_d):
     casadi.SX or float
         ``mu + (mu_end - mu) (exp(-k (e - e_min)/w) + exp(-k (e_max - e)/w))``, ``k = ln 100``.
     """
-    k = END_ZONE_DECAY / dolly.end_zone_width
+    w = dolly.end_zone_width
+    k = END_ZONE_DECAY / w
     excess = dolly.end_zone_friction - dolly.friction
-    return dolly.friction + excess * (
-        ca.exp(-k * (e_d - dolly.travel_min)) + ca.exp(-k * (dolly.travel_max - e_d))
-    )
+    inside_min = ca.fmax(e_d - dolly.travel_min, -w)
+    inside_max = ca.fmax(dolly.travel_max - e_d, -w)
+    return dolly.friction + excess * (ca.exp(-k * inside_min) + ca.exp(-k * inside_max))
 
 
 def _solve(a, b):
@@ -251,19 +272,11 @@ class _Chain:
         """Track forces of MBC ``j`` with its vertical pin and dolly loads."""
         p = self.params
         m = p.mbcs[j]
-        loads = []
-        if j < self.n_links:
-            loads.append((-0.5 * p.pig.mass * GRAVITY, -m.rear_pin_offset))
-        if j > 0:
-            loads.append((-self.links[j - 1]["weight"], self.links[j - 1]["e_D"]))
-        sigma = pressure(m, m.mass * GRAVITY, loads).as_list()
+        e_d = self.links[j - 1]["e_D"] if j > 0 else None
+        sigma = pressure(m, m.mass * GRAVITY, pin_loads(p, j, e_d)).as_list()
         fn = track_forces(p.terrain, m, self.eps_v, options.traction, options.gauss_nodes)
         values = fn(self.nus[j], self.u[2 * j : 2 * j + 2], ca.vertcat(*sigma))
-        out = dict(zip(TRACK_FORCE_OUTPUTS, values, strict=True))
-        half = 0.5 * m.tread
-        out["V_R"] = self.nus[j][0] + self.nus[j][2] * half
-        out["V_L"] = self.nus[j][0] - self.nus[j][2] * half
-        return out
+        return dict(zip(TRACK_FORCE_OUTPUTS, values, strict=True))
 
     def system(self, s, r):
         """Assemble ``A w = b`` for the linearization ``|N_k| = s_k N_k + r_k``."""
@@ -363,7 +376,7 @@ class _Chain:
 
     def output_values(self, w, residual) -> list:
         """Values of :func:`output_names`, in order."""
-        values = [self.ground[j][name] for j in range(self.n) for name in _MBC_OUTPUTS]
+        values = [self.ground[j][name] for j in range(self.n) for name in TRACK_FORCE_OUTPUTS]
         for j, link in enumerate(self.links):
             forces = w[9 * j + 3 : min(9 * j + 9, self.size)]
             normal_force = forces[4]
@@ -375,10 +388,9 @@ class _Chain:
                 "N": normal_force, "mu_D": link["mu"], "f_D": friction,
                 "F_PM_x": forces[0], "F_PM_y": forces[1],
                 "F_DP_x": forces[2], "F_DP_y": forces[3],
+                "T": None if link["tail"] else forces[5],
             }
-            if not link["tail"]:
-                by_name["T"] = forces[5]
-            values += [by_name[name] for name in _LINK_OUTPUTS if name in by_name]
+            values += [by_name[name] for name, _ in _link_outputs(link["tail"])]
         values.append(residual)
         return values
 

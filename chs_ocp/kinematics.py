@@ -25,8 +25,9 @@ from __future__ import annotations
 
 import casadi as ca
 
-LINK_COORDINATES = ("e_D", "theta_P", "pig_x", "pig_y", "dolly_x", "dolly_y")
-"""Dependent coordinates of a link, in the order of :func:`link_kinematics` outputs."""
+#: Floor of ``L^2 - b^2`` relative to ``L^2``: keeps the loop closure finite (and its
+#: derivative bounded) at and beyond the pig's reach, where the model reports an event.
+_REACH_FLOOR = 1e-6
 
 
 def unit(theta) -> ca.SX:
@@ -54,19 +55,22 @@ def link_geometry(qa, qb, rear_pin_offset: float, pig_length: float) -> dict:
     Returns
     -------
     dict of casadi.SX
-        ``e_D`` [m], ``theta_P`` [rad], ``pin``, ``dolly``, ``pig`` (2x1 positions [m]) and
-        ``reach`` = ``|b| / L`` (>= 1 means the pin is out of reach).
+        ``e_D`` [m], ``theta_P`` [rad] (the heading of MBC ``b`` plus the pig's angle relative
+        to it, so it does not wrap), ``pin``, ``dolly``, ``pig`` (2x1 positions [m]) and
+        ``reach`` = ``|b| / L`` (>= 1 means the pin is out of reach; there the square root is
+        floored so that no NaN reaches an integrator or optimizer between checks).
     """
     pin = qa[0:2] - rear_pin_offset * unit(qa[2])
     rel = pin - qb[0:2]
     a = ca.dot(rel, unit(qb[2]))
     b = ca.dot(rel, normal(qb[2]))
-    e_d = a - ca.sqrt(pig_length**2 - b**2)
+    e_d = a - ca.sqrt(ca.fmax(pig_length**2 - b**2, _REACH_FLOOR * pig_length**2))
     dolly = qb[0:2] + e_d * unit(qb[2])
     axis = pin - dolly
+    relative = ca.atan2(ca.dot(axis, normal(qb[2])), ca.dot(axis, unit(qb[2])))
     return {
         "e_D": e_d,
-        "theta_P": ca.atan2(axis[1], axis[0]),
+        "theta_P": qb[2] + relative,  # continuous with the MBC headings (no 2 pi wrap)
         "pin": pin,
         "dolly": dolly,
         "pig": 0.5 * (pin + dolly),
@@ -88,9 +92,10 @@ def link_kinematics(rear_pin_offset: float, pig_length: float) -> ca.Function:
     -------
     casadi.Function
         ``link_kinematics(q, qd)`` with ``q = [X_a, Y_a, theta_a, X_b, Y_b, theta_b]`` and
-        ``qd`` its time derivative (global rates). Outputs: ``s`` (6), the coordinates of
-        :data:`LINK_COORDINATES`; ``sd`` (6) their rates; ``J`` (6x6) = ds/dq; ``bias`` (6) =
-        ``(dJ/dt) qd``, so that ``sdd = J qdd + bias``; ``reach`` = ``|b|/L``.
+        ``qd`` its time derivative (global rates). Outputs: ``s`` (6), the dependent
+        coordinates ``[e_D, theta_P, pig_x, pig_y, dolly_x, dolly_y]``; ``sd`` (6) their
+        rates; ``J`` (6x6) = ds/dq; ``bias`` (6) = ``(dJ/dt) qd``, so that
+        ``sdd = J qdd + bias``; ``reach`` = ``|b|/L``.
     """
     q = ca.SX.sym("q", 6)
     qd = ca.SX.sym("qd", 6)

@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 
 from chs_ocp import chain
-from chs_ocp.chain import ChainFunctions, ChainOptions
+from chs_ocp.chain import ChainFunctions, ChainOptions, pin_loads
 from chs_ocp.params import GRAVITY, ModelFileError, ModelParams, load_params
 from chs_ocp.terrain import min_end_pressure
 
@@ -96,10 +96,6 @@ class Model:
     def with_options(self, **changes) -> Model:
         """A copy with some :class:`ModelOptions` fields changed."""
         return replace(self, options=replace(self.options, **changes))
-
-    def with_params(self, **changes) -> Model:
-        """A copy with some :class:`ModelParams` fields changed (``ModelParams.replace``)."""
-        return replace(self, params=self.params.replace(**changes))
 
     def with_tail_rail(self, x: float, y: float, heading: float) -> Model:
         """A copy whose belt-tailpiece rail (``tail = true``) stands at this pose.
@@ -218,18 +214,15 @@ def check_lift_off(params: ModelParams) -> None:
         Naming the file and the key responsible: the CG offset (lift-off without pin loads),
         ``pig.mass`` (with the rear pin load alone), or the dolly travel limit.
     """
-    pig_half = 0.5 * params.pig.mass * GRAVITY
-    dolly_load = params.dolly.mass * GRAVITY + pig_half
     source = params.source or "<params>"
-    n_links = params.n_mbc - 1 + int(params.tail)
     for j, m in enumerate(params.mbcs):
         weight = m.mass * GRAVITY
-        rear = [(-pig_half, -m.rear_pin_offset)] if j < n_links else []
+        rear = [load for load in pin_loads(params, j) if load[1] is not None]
         cases = [("mbc.cg_offset_x" if abs(m.cg_offset_x) / m.track_length
                   >= abs(m.cg_offset_y) / m.tread else "mbc.cg_offset_y", [], "the CG offset"),
                  ("pig.mass", rear, "the rear pin load")]
         if j > 0:
-            cases += [(f"dolly.{limit}", [*rear, (-dolly_load, getattr(params.dolly, limit))],
+            cases += [(f"dolly.{limit}", pin_loads(params, j, getattr(params.dolly, limit)),
                        f"the pin loads with the dolly at its {limit}")
                       for limit in ("travel_min", "travel_max")]
         for key, loads, cause in cases:

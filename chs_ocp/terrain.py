@@ -29,7 +29,9 @@ TractionMethod = Literal["closed_form", "gauss"]
 _SERIES_Z = 1.0
 _SERIES_TERMS = 18
 
-TRACK_FORCE_OUTPUTS = ("F_R", "F_L", "R_R", "R_L", "F_lat", "M_r", "slip_R", "slip_L", "d", "R_t")
+TRACK_FORCE_OUTPUTS = (
+    "F_R", "F_L", "R_R", "R_L", "F_lat", "M_r", "slip_R", "slip_L", "d", "R_t", "V_R", "V_L",
+)
 """Names of the outputs of :func:`track_forces`, in order."""
 
 
@@ -246,8 +248,12 @@ def track_forces(
         tractive efforts ``F_R, F_L`` [N] (4.16), longitudinal resistances ``R_R, R_L`` [N]
         (4.18, positive when opposing forward motion), lateral resistance ``F_lat`` [N] along
         body y (4.20), turning-resistance moment ``M_r`` [N m] about z (4.21), slips
-        ``slip_R, slip_L`` [-] (4.14, regularized), instantaneous-centre shift ``d`` [m] (4.22)
-        and turning radius ``R_t`` [m] (4.23, ``inf`` when ``omega = 0``).
+        ``slip_R, slip_L`` [-] (4.14, the regularized slip the traction uses:
+        ``(V_t - V) / sqrt(V_t^2 + eps^2)`` with the sign of ``V_t``, so a stopped track dragged
+        along reports a large slip), instantaneous-centre shift ``d`` [m] (4.22, clamped to the
+        track), turning radius ``R_t = sqrt(v_x^2 + v_y^2) / |omega|`` [m] (4.23 with the
+        unclamped ``d = -v_y/omega``: the radius of the path of the centre; ``inf`` when
+        ``omega = 0``) and the track ground speeds ``V_R, V_L`` [m/s] (4.12).
 
     Notes
     -----
@@ -272,8 +278,9 @@ def track_forces(
         )
         load = width * length * s0  # w int sigma dx [N]
         out[f"R_{side}"] = terrain.mu_x * load * smooth.sign(speed, eps)  # eq. 4.18
-        floor = smooth.abs_floor(track_speed, eps)
-        out[f"slip_{side}"] = (track_speed - speed) * track_speed / floor**2  # eq. 4.14
+        forward = ca.if_else(track_speed >= 0, 1.0, -1.0)
+        out[f"slip_{side}"] = forward * (track_speed - speed) / smooth.abs_floor(track_speed, eps)
+        out[f"V_{side}"] = speed
     p0 = width * (sigma[0] + sigma[2])
     p1 = width * (sigma[1] + sigma[3])
     g0, g1, g2 = smooth.sign_moments(vy, omega * length, eps)
@@ -283,7 +290,7 @@ def track_forces(
     omega_safe = ca.if_else(turning, omega, 1.0)
     d = ca.fmin(ca.fmax(-vy / omega_safe, -0.5 * length), 0.5 * length)  # eq. 4.22
     out["d"] = ca.if_else(turning, d, 0.0)
-    out["R_t"] = ca.if_else(turning, ca.sqrt(d**2 + (vx / omega_safe) ** 2), ca.inf)  # eq. 4.23
+    out["R_t"] = ca.if_else(turning, ca.sqrt(vx**2 + vy**2) / ca.fabs(omega_safe), ca.inf)
     return ca.Function(
         "track_forces",
         [v, vt, sigma],

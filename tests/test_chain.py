@@ -184,7 +184,9 @@ def test_smoothed_converges_to_exact_oracle(seed):
     x = curved_state(TRAIN, rng)
     u = x[3::6].repeat(2) + rng.normal(0.0, 0.05, 6)
     w, solves = exact_accelerations(exact.functions().system, x, u)
-    assert 1 <= solves <= 4
+    normal_forces = w[[7, 16]]
+    patterns = [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)]  # enumeration order
+    assert tuple(np.sign(normal_forces)) == patterns[solves - 1]  # the consistent pattern
     ref = np.concatenate([w[9 * j : 9 * j + 3] for j in range(3)])
     errors = []
     for eps_v, eps_f in ((1e-2, 100.0), (1e-3, 10.0), (1e-4, 1.0), (1e-5, 0.1)):
@@ -245,6 +247,25 @@ def test_end_zone_friction_form():
     inside = end_zone_friction(d, d.travel_max - d.end_zone_width)
     assert inside - d.friction == pytest.approx(0.01 * (d.end_zone_friction - d.friction),
                                                 rel=1e-6)
+
+
+def test_end_zone_friction_is_bounded_beyond_the_limits():
+    """Beyond a travel limit the coefficient grows to 100 mu_end one zone width out, then
+    stays there: optimizer trial points far outside stay finite."""
+    d = TRAIN.params.dolly
+    one = end_zone_friction(d, d.travel_max + d.end_zone_width)
+    assert one == pytest.approx(d.friction + (d.end_zone_friction - d.friction) * 100.0,
+                                rel=1e-6)
+    assert end_zone_friction(d, d.travel_max + 5.0) == pytest.approx(one, rel=1e-12)
+    assert end_zone_friction(d, d.travel_min - 5.0) == pytest.approx(one, rel=1e-12)
+
+
+def test_pig_angle_does_not_wrap():
+    """theta_P follows the MBC headings through +-pi (no 2 pi jump)."""
+    for heading in (math.pi - 1e-3, math.pi + 1e-3, -math.pi + 1e-3, 7.0):
+        x = TRAIN.initial_state(theta=heading)
+        out = TRAIN.outputs()(x=x, u=np.zeros(6))
+        assert float(out["theta_P_1"]) == pytest.approx(heading, abs=1e-9)
 
 
 def test_end_zone_keeps_dolly_inside_travel():

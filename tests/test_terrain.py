@@ -182,10 +182,20 @@ def test_instantaneous_centre_and_radius():
     _, sigma = uniform_sigma()
     out = forces(0.0, [0.5, -0.05, 0.1], [0.6, 0.4], sigma)
     assert out["d"] == pytest.approx(0.5)
-    assert out["R_t"] == pytest.approx(math.hypot(0.5, 5.0))
+    assert out["R_t"] == pytest.approx(math.hypot(0.5, 0.05) / 0.1)  # = sqrt(d^2 + (vx/om)^2)
     out = forces(0.0, [0.5, -1.0, 0.1], [0.6, 0.4], sigma)
     assert out["d"] == pytest.approx(0.5 * L)
+    assert out["R_t"] == pytest.approx(math.hypot(0.5, 1.0) / 0.1)  # unclamped d
     assert math.isinf(forces(0.0, [0.5, 0.0, 0.0], [0.5, 0.5], sigma)["R_t"])
+
+
+def test_slip_output_is_the_slip_the_traction_uses():
+    """Eq. 4.14 regularized: a stopped track dragged along reports a large slip."""
+    _, sigma = uniform_sigma()
+    out = forces(0.01, [0.3, 0.0, 0.0], [0.6, 0.0], sigma)
+    assert out["slip_R"] == pytest.approx(0.5, rel=1e-3)  # 1 - V/V_t
+    assert out["slip_L"] == pytest.approx(-0.3 / 0.01, rel=1e-9)  # skidding, |i| >> 1
+    assert out["V_R"] == pytest.approx(0.3) and out["V_L"] == pytest.approx(0.3)
 
 
 @pytest.mark.parametrize("v", [[0.5, 0.01, 0.05], [0.3, -0.002, 0.004], [0.02, 0.0, -0.3]])
