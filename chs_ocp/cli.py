@@ -3,12 +3,17 @@
 ::
 
     chs-ocp simulate FILE [--out DIR] [--set key=value ...] [--method M] [--quiet]
+    chs-ocp optimize FILE [same options]  # trajectory optimization ([ocp], chs_ocp.ocp_scenario)
+    chs-ocp linearize FILE [same options] # trim + linear models ([linearize])
     chs-ocp run FILE [same options]       # does what the scenario's `run` says
     chs-ocp show DIR [--animate]          # summary table of a saved run, re-plot into DIR
 
-``simulate`` and ``run`` write into ``results/<scenario name>/`` (or ``--out DIR``):
-``result.npz`` and ``summary.json`` (written first, atomically), the PNG figures and
-``animation.gif``. ``--set key=value`` overrides a scenario value (``simulate.t_final=30``) or,
+Every run writes into ``results/<scenario name>/`` (or ``--out DIR``): ``result.npz`` and
+``summary.json`` (written first, atomically); simulations and optimizations also the PNG
+figures (with a ``[mine]``, its pillars under the top view) and ``animation.gif``;
+linearizations the linear models (``linear_*.mat``/``.json``) and ``key_bode.png``,
+``key_step.png``. ``optimize`` before ``chs_ocp.ocp_scenario`` exists is bad input (exit 2).
+``--set key=value`` overrides a scenario value (``simulate.t_final=30``) or,
 with the prefix ``model.``, a model value (``model.terrain.mu_y=0.6``); the value is read as a
 TOML value (``0.6``, ``[1, 2]``, ``"text"``), and as a plain string if it is not one.
 
@@ -35,7 +40,7 @@ from chs_ocp.model import Model, ModelOptions
 from chs_ocp.model_file import params_from_dict
 from chs_ocp.plots import plot_result
 from chs_ocp.results import SUMMARY_FILE, Result, load_result
-from chs_ocp.runs import run_simulation, write_outputs
+from chs_ocp.runs import OcpNotAvailableError, run_scenario
 from chs_ocp.scenario import RunKind, load_scenario
 from chs_ocp.topview import ANIMATION_FILE, animate_result
 
@@ -124,27 +129,40 @@ def _note(args: argparse.Namespace, text: str) -> None:
         print(text, file=sys.stderr, flush=True)
 
 
+_KIND_OF_COMMAND = {"simulate": RunKind.SIMULATE, "linearize": RunKind.LINEARIZE,
+                    "optimize": RunKind.OCP}
+_DOING = {RunKind.SIMULATE: "simulating", RunKind.LINEARIZE: "linearizing",
+          RunKind.OCP: "optimizing", RunKind.MPC: "running NMPC"}
+
+
 def _run(args: argparse.Namespace) -> int:
-    """``simulate`` / ``run``: load, run, write everything; the exit code."""
+    """``simulate`` / ``linearize`` / ``optimize`` / ``run``: load, run, write; the exit code."""
     sets = dict(parse_set(item) for item in args.set)
-    if args.method is not None:
+    if getattr(args, "method", None) is not None:
         sets["simulate.method"] = args.method
     scenario = load_scenario(args.file, sets)
-    if args.command == "run" and scenario.run is not RunKind.SIMULATE:
-        raise UsageError(
-            f"{args.file}: run = {scenario.run.value!r} is not implemented yet "
-            f"(available: {RunKind.SIMULATE.value!r})"
-        )
+    kind = _KIND_OF_COMMAND.get(args.command, scenario.run)
+    if kind is RunKind.MPC:
+        raise UsageError(f"{args.file}: run = {kind.value!r} is not implemented yet "
+                         f"(available: 'simulate', 'linearize', 'ocp')")
+    if kind is RunKind.SIMULATE and scenario.simulate is None:
+        raise scenario.error("simulate", "missing table (needed to simulate)")
+    if kind is RunKind.LINEARIZE and scenario.linearize is None:
+        raise scenario.error("linearize", "missing table (needed to linearize)")
     model = scenario.load_model()
     out = Path(args.out) if args.out is not None else RESULTS_DIR / scenario.name
-    _note(args, f"simulating {scenario.name} ({model.params.name}) -> {out}")
-    progress = None if args.quiet else _Progress(sys.stderr)
+    _note(args, f"{_DOING[kind]} {scenario.name} ({model.params.name}) -> {out}")
+    progress: Any = None
+    if not args.quiet:
+        progress = _Progress(sys.stderr) if kind is RunKind.SIMULATE else _StatusLine(sys.stderr)
     try:
-        result = run_simulation(scenario, model, progress=progress)
+        result = run_scenario(scenario, out, kind, model=model, progress=progress,
+                              note=lambda text: _note(args, text))
+    except OcpNotAvailableError as exc:
+        raise UsageError(f"{args.file}: {exc}") from exc
     finally:
-        if progress is not None:
+        if isinstance(progress, _Progress):
             progress.finish()
-    write_outputs(result, model, out, note=lambda text: _note(args, text))
     print(summary_table(result, out))
     if result.stats.get("stop_reason") == "interrupted":
         return EXIT_INTERRUPTED
@@ -152,6 +170,18 @@ def _run(args: argparse.Namespace) -> int:
         print(f"chs-ocp: the run stopped early: {result.message}", file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
+
+
+class _StatusLine:
+    """Progress of a run other than a simulation: every call prints its arguments as a line
+    (``key=value`` for keywords), e.g. ``progress(iteration, cost, status=...)``."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream = stream
+
+    def __call__(self, *values: Any, **named: Any) -> None:
+        parts = [_format(v) for v in values] + [f"{k}={_format(v)}" for k, v in named.items()]
+        print("  ".join(parts), file=self.stream, flush=True)
 
 
 def _show(args: argparse.Namespace) -> int:
@@ -162,10 +192,14 @@ def _show(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError, KeyError, json.JSONDecodeError) as exc:
         raise UsageError(f"{directory}: not a readable chs-ocp result ({exc})") from exc
     print(summary_table(result, directory))
+    if result.kind == "linearization":
+        return EXIT_OK
     model = _model_of(result, directory)
-    plot_result(result, model, directory)
+    mine = result.metadata.get("mine") or {}
+    polygons = [*mine.get("pillars", []), *mine.get("barriers", [])] or None
+    plot_result(result, model, directory, background=polygons)
     if args.animate:
-        animate_result(result, model, directory / ANIMATION_FILE)
+        animate_result(result, model, directory / ANIMATION_FILE, background=polygons)
     return EXIT_OK
 
 
@@ -251,6 +285,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", required=True)
     for name, text in (("simulate", "simulate a scenario open loop"),
+                       ("optimize", "solve the scenario's trajectory optimization ([ocp])"),
+                       ("linearize", "trim and linearize the scenario's model ([linearize])"),
                        ("run", "do what the scenario's `run` key says")):
         cmd = commands.add_parser(name, help=text, description=text)
         cmd.add_argument("file", help="scenario file, e.g. problems/open_loop_turn.toml")

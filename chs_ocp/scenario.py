@@ -29,6 +29,16 @@ what to run. Schema (SI units, angles in degrees with a ``_deg`` suffix)::
     VtR = [0.6, 0.6, 0.6]                 # the first at 0; VtR, VtL [m/s] one value per MBC
     VtL = [0.6, 0.6, 0.6]                 # (track speed relative to the hull)
 
+Optional tables (full schema in ``problems/README.md``): ``[mine]`` (every key of
+:class:`chs_ocp.mine.MineLayout`, read by :func:`chs_ocp.mine.layout_from_dict`); ``[path]``,
+either ``entry, crosscut[, side, approach, exit, radius, transition_length]`` (needs
+``[mine]``; :func:`chs_ocp.mine.path_entry_to_crosscut`) or ``start = [x, y, heading_deg]`` with
+``[[path.segments]]`` (``kind = "straight"``: ``length``; ``kind = "turn"``: ``angle_deg,
+radius, transition_length``); ``[initial] s_head`` (instead of ``x, y, theta_deg, e_d``: the
+train laid along the path by :func:`chs_ocp.path.place_train`); ``[linearize]`` (``speed``,
+``radius`` a number or ``"inf"``, ``dt``; required when ``run = "linearize"``); ``[ocp]``, kept
+as a raw table (:attr:`Scenario.ocp`) for ``chs_ocp.ocp_scenario``.
+
 The schedule is linear in time between knots and constant after the last knot. The simulator
 holds the input constant on every interval ``[t_k, t_{k+1})``; :meth:`Scenario.controls_array`
 samples the schedule at the interval **midpoints**, i.e. each row is the mean of the linear
@@ -62,12 +72,16 @@ from typing import Any
 import numpy as np
 
 from chs_ocp.errors import InputFileError
+from chs_ocp.mine import MineError, MineLayout, layout_from_dict, path_entry_to_crosscut
 from chs_ocp.model import Model, load_model
+from chs_ocp.path import Path as MinePath
+from chs_ocp.path import Straight, Turn, place_train
 from chs_ocp.simulate import DEFAULT_DT, Method, time_grid
 
 __all__ = [
     "ControlKnot",
     "InitialSpec",
+    "LinearizeSpec",
     "RunKind",
     "Scenario",
     "ScenarioError",
@@ -113,6 +127,9 @@ class InitialSpec:
         Common forward speed [m/s].
     e_d : float or None
         Dolly position on MBCs 2..N [m]; None: middle of the travel range.
+    s_head : float or None
+        Progress of MBC 1's centre along the scenario's path [m]; given instead of ``x, y,
+        theta_deg`` (and ``e_d``) it lays the train along the path.
     """
 
     x: float = 0.0
@@ -120,15 +137,25 @@ class InitialSpec:
     theta_deg: float = 0.0
     speed: float = 0.0
     e_d: float | None = None
+    s_head: float | None = None
 
-    def state(self, model: Model) -> np.ndarray:
+    def state(self, model: Model, path: MinePath | None = None) -> np.ndarray:
         """The initial state (6N,) of ``model``.
+
+        With ``s_head`` the train is laid along ``path`` (``chs_ocp.path.place_train``: every
+        MBC centre on the path, dollies mid-travel), otherwise straight from ``x, y,
+        theta_deg`` (``Model.initial_state``).
 
         Raises
         ------
         ValueError
-            If ``e_d`` is outside the model's dolly travel.
+            If ``e_d`` is outside the model's dolly travel, or the train cannot be placed on
+            the path (a tail model, a path too tightly curved); ``s_head`` without a path.
         """
+        if self.s_head is not None:
+            if path is None:
+                raise ValueError("s_head needs a [path]")
+            return place_train(model, path, self.s_head, self.speed)
         return model.initial_state(
             x=self.x, y=self.y, theta=math.radians(self.theta_deg), speed=self.speed, e_d=self.e_d
         )
@@ -151,6 +178,25 @@ class SimulateSpec:
     t_final: float
     dt: float = DEFAULT_DT
     method: Method | None = None
+
+
+@dataclass(frozen=True)
+class LinearizeSpec:
+    """Options of ``run = "linearize"`` (``chs_ocp.linearize.run_linearize``).
+
+    Attributes
+    ----------
+    speed : float
+        Path speed of the trim [m/s].
+    radius : float
+        Signed turn radius of the trim [m], ``inf`` for straight running (positive: left).
+    dt : float
+        Sample time of the zero-order-hold model [s], > 0.
+    """
+
+    speed: float
+    radius: float = math.inf
+    dt: float = DEFAULT_DT
 
 
 @dataclass(frozen=True)
@@ -198,6 +244,17 @@ class Scenario:
         The scenario file.
     sets : dict of str to object
         The ``--set`` overrides that were applied (for provenance).
+    mine : MineLayout or None
+        The ``[mine]`` table (``chs_ocp.mine.layout_from_dict``).
+    path : chs_ocp.path.Path or None
+        The ``[path]``: from an entry into a crosscut of ``mine``
+        (``chs_ocp.mine.path_entry_to_crosscut``) or from a start pose and segments.
+    path_table : dict or None
+        The validated ``[path]`` table as written (for :meth:`to_dict`).
+    linearize : LinearizeSpec or None
+        Options of ``run = "linearize"``.
+    ocp : mapping or None
+        The raw ``[ocp]`` table (validated by ``chs_ocp.ocp_scenario``).
     """
 
     name: str
@@ -210,6 +267,11 @@ class Scenario:
     controls: tuple[ControlKnot, ...]
     source: Path
     sets: dict[str, object] = field(default_factory=dict)
+    mine: MineLayout | None = None
+    path: MinePath | None = None
+    path_table: dict[str, Any] | None = None
+    linearize: LinearizeSpec | None = None
+    ocp: Mapping[str, Any] | None = None
 
     def error(self, key: str, detail: str) -> ScenarioError:
         """A :class:`ScenarioError` naming this scenario's file (or ``--set``) and ``key``."""
@@ -282,6 +344,7 @@ class Scenario:
                 "theta_deg": self.initial.theta_deg,
                 "speed": self.initial.speed,
                 "e_d": self.initial.e_d,
+                "s_head": self.initial.s_head,
             },
             "simulate": None
             if sim is None
@@ -295,6 +358,14 @@ class Scenario:
             ],
             "source": str(self.source),
             "sets": dict(self.sets),
+            "mine": None if self.mine is None else self.mine.to_dict(),
+            "path": None if self.path_table is None else dict(self.path_table),
+            "linearize": None if self.linearize is None else {
+                "speed": self.linearize.speed,
+                "radius": "inf" if math.isinf(self.linearize.radius) else self.linearize.radius,
+                "dt": self.linearize.dt,
+            },
+            "ocp": None if self.ocp is None else dict(self.ocp),
         }
 
 
@@ -303,8 +374,14 @@ class Scenario:
 # --------------------------------------------------------------------------------------------
 
 _TOP_KEYS = ("name", "description", "model", "run", "model_overrides", "initial", "simulate",
-             "controls")
-_INITIAL_KEYS = ("x", "y", "theta_deg", "speed", "e_d")
+             "controls", "mine", "path", "linearize", "ocp")
+_INITIAL_KEYS = ("x", "y", "theta_deg", "speed", "e_d", "s_head")
+_PATH_ENTRY_KEYS = ("entry", "crosscut", "side", "approach", "exit", "radius",
+                    "transition_length")
+_PATH_SEGMENT_KEYS = ("start", "segments")
+_SEGMENT_KEYS = {"straight": ("kind", "length"),
+                 "turn": ("kind", "angle_deg", "radius", "transition_length")}
+_LINEARIZE_KEYS = ("speed", "radius", "dt")
 _SIMULATE_KEYS = ("t_final", "dt", "method")
 _KNOT_KEYS = ("t", "VtR", "VtL")
 
@@ -484,7 +561,22 @@ def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = N
     overrides = _flatten(reader.value(top, "", "model_overrides", reader.table, default={}))
     overrides.update(model_sets)
 
+    mine = None
+    if "mine" in top:
+        try:
+            mine = layout_from_dict(top["mine"], source, prefix="mine")
+        except MineError as exc:
+            raise reader.error(exc.key, exc.detail) from exc
+    path, path_table = (None, None) if "path" not in top else _read_path(reader, top["path"],
+                                                                         mine)
     initial_table = reader.table(top.get("initial", {}), "initial", _INITIAL_KEYS)
+    if "s_head" in initial_table:
+        placed = [k for k in ("x", "y", "theta_deg", "e_d") if k in initial_table]
+        if placed:
+            raise reader.error(f"initial.{placed[0]}", "cannot be given with initial.s_head "
+                                                       "(the path places the train)")
+        if path is None:
+            raise reader.error("initial.s_head", "needs a [path] table to place the train on")
     length = {"unit": "m"}
     initial = InitialSpec(
         x=reader.value(initial_table, "initial", "x", reader.number, default=0.0, **length),
@@ -494,7 +586,17 @@ def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = N
         speed=reader.value(initial_table, "initial", "speed", reader.number, default=0.0,
                            unit="m/s"),
         e_d=reader.value(initial_table, "initial", "e_d", reader.number, default=None, **length),
+        s_head=reader.value(initial_table, "initial", "s_head", reader.number, default=None,
+                            **length),
     )
+    linearize = None
+    if run is RunKind.LINEARIZE and "linearize" not in top:
+        raise reader.error("linearize", "missing key (required when run = 'linearize')")
+    if "linearize" in top:
+        linearize = _read_linearize(reader, top["linearize"])
+    ocp = None
+    if "ocp" in top:
+        ocp = reader.table(top["ocp"], "ocp")
 
     simulate_spec = None
     controls: tuple[ControlKnot, ...] = ()
@@ -526,6 +628,11 @@ def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = N
         controls=controls,
         source=file,
         sets=sets,
+        mine=mine,
+        path=path,
+        path_table=path_table,
+        linearize=linearize,
+        ocp=ocp,
     )
 
 
@@ -559,3 +666,97 @@ def _read_controls(reader: _Reader, raw: Any) -> tuple[ControlKnot, ...]:
             )
         knots.append(knot)
     return tuple(knots)
+
+
+def _read_linearize(reader: _Reader, raw: Any) -> LinearizeSpec:
+    """Validate the ``[linearize]`` table."""
+    table = reader.table(raw, "linearize", _LINEARIZE_KEYS)
+    radius = table.get("radius", math.inf)
+    if isinstance(radius, str) and radius.strip().lower() in ("inf", "+inf"):
+        radius = math.inf
+    elif isinstance(radius, int | float) and not isinstance(radius, bool) and math.isinf(radius):
+        radius = math.inf
+    else:
+        radius = reader.number(radius, "linearize.radius", unit="m")
+        if radius == 0.0:
+            raise reader.error("linearize.radius", "must be non-zero [m] (inf: straight)")
+    return LinearizeSpec(
+        speed=reader.value(table, "linearize", "speed", reader.number, positive=True,
+                           unit="m/s"),
+        radius=radius,
+        dt=reader.value(table, "linearize", "dt", reader.number, default=DEFAULT_DT,
+                        positive=True, unit="s"),
+    )
+
+
+def _read_path(reader: _Reader, raw: Any,
+               mine: MineLayout | None) -> tuple[MinePath, dict[str, Any]]:
+    """Validate the ``[path]`` table: entry-to-crosscut form or start pose plus segments."""
+    table = reader.table(raw, "path", (*_PATH_ENTRY_KEYS, *_PATH_SEGMENT_KEYS))
+    if "start" in table or "segments" in table:
+        other = [k for k in table if k not in _PATH_SEGMENT_KEYS]
+        if other:
+            raise reader.error(f"path.{other[0]}", "cannot be combined with path.start and "
+                                                   "path.segments")
+        return _read_segment_path(reader, table), table
+    if mine is None:
+        raise reader.error("path.entry", "a path from an entry into a crosscut needs a [mine] "
+                                         "table")
+    if not table:
+        raise reader.error("path", "give entry and crosscut (a turn into a crosscut of the "
+                                   "mine) or start and segments")
+    counts = {}
+    for key, limit in (("entry", mine.n_entries), ("crosscut", mine.n_crosscuts)):
+        value = reader.value(table, "path", key, lambda v, k: v)
+        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= limit:
+            raise reader.error(f"path.{key}", f"must be an integer in 1..{limit} (the mine's "
+                                              f"{key}s), got {value!r}")
+        counts[key] = value
+    side = reader.value(table, "path", "side", reader.string, default="left")
+    if side not in ("left", "right"):
+        raise reader.error("path.side", f"must be 'left' or 'right', got {side!r}")
+    lengths = {key: reader.value(table, "path", key, reader.number, positive=True, unit="m",
+                                 default=default)
+               for key, default in (("approach", 40.0), ("exit", 30.0), ("radius", 12.0),
+                                    ("transition_length", 4.0))}
+    try:
+        path = path_entry_to_crosscut(mine, counts["entry"], counts["crosscut"], side,
+                                      **lengths)
+    except ValueError as exc:
+        key = "path.side" if "solid coal" in str(exc) else "path.transition_length"
+        raise reader.error(key, str(exc)) from exc
+    return path, table
+
+
+def _read_segment_path(reader: _Reader, table: dict[str, Any]) -> MinePath:
+    """``start = [x, y, heading_deg]`` and ``[[path.segments]]`` to a path."""
+    start = reader.value(table, "path", "start", reader.numbers, unit="m, m, deg")
+    if len(start) != 3:
+        raise reader.error("path.start", f"must be [x, y, heading_deg] [m, m, deg], got "
+                                         f"{list(start)!r}")
+    raw = reader.value(table, "path", "segments", lambda v, k: v)
+    if not isinstance(raw, list) or not raw:
+        raise reader.error("path.segments", "must be a non-empty array of tables "
+                                            "([[path.segments]])")
+    segments: list[Straight | Turn] = []
+    for i, item in enumerate(raw):
+        key = f"path.segments[{i}]"
+        kind = reader.value(reader.table(item, key), key, "kind", reader.string)
+        if kind not in _SEGMENT_KEYS:
+            raise reader.error(f"{key}.kind", f"must be 'straight' or 'turn', got {kind!r}")
+        seg = reader.table(item, key, _SEGMENT_KEYS[kind])
+        if kind == "straight":
+            segments.append(Straight(reader.value(seg, key, "length", reader.number,
+                                                  positive=True, unit="m")))
+            continue
+        angle = reader.value(seg, key, "angle_deg", reader.number, unit="deg")
+        radius = reader.value(seg, key, "radius", reader.number, positive=True, unit="m")
+        ramp = reader.value(seg, key, "transition_length", reader.number, positive=True,
+                            unit="m")
+        try:
+            segments.append(Turn(angle, radius, ramp))
+        except ValueError as exc:
+            name = str(exc).split(":")[0].removeprefix("Turn.")
+            field_name = name if name in _SEGMENT_KEYS["turn"] else "angle_deg"
+            raise reader.error(f"{key}.{field_name}", str(exc)) from exc
+    return MinePath.from_segments((start[0], start[1], math.radians(start[2])), segments)

@@ -38,8 +38,8 @@ from chs_ocp.model import Model
 from chs_ocp.params import ModelParams
 from chs_ocp.results import Result, atomic_write_bytes
 
-__all__ = ["ANIMATION_FILE", "STYLE", "Background", "Rail", "animate_result", "draw_train",
-           "figure_title", "mbc_colour", "new_figure", "path_figure", "save_png"]
+__all__ = ["ANIMATION_FILE", "BACKGROUND_COLOUR", "STYLE", "Background", "Rail", "animate_result",
+           "draw_train", "figure_title", "mbc_colour", "new_figure", "path_figure", "save_png"]
 
 ANIMATION_FILE = "animation.gif"
 
@@ -62,7 +62,8 @@ _SNAPSHOTS = 6
 _GIF_DPI = 90
 _PIG_COLOUR = "0.45"
 _TRACK_COLOUR = "0.25"
-_BACKGROUND_COLOUR = "0.8"
+BACKGROUND_COLOUR = "0.8"
+"""Face colour of the mine's solid polygons (pillars, barriers)."""
 _RAIL_COLOUR = "0.15"
 
 
@@ -265,7 +266,7 @@ def _draw_background(ax: Axes, background: Background | None) -> None:
         return
     for vertices in background:
         ax.add_patch(Polygon(np.asarray(vertices, dtype=float), closed=True,
-                             facecolor=_BACKGROUND_COLOUR, edgecolor="0.5", zorder=1))
+                             facecolor=BACKGROUND_COLOUR, edgecolor="0.5", zorder=1))
 
 
 def _extent(params: ModelParams, pose: np.ndarray,

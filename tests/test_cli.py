@@ -180,3 +180,44 @@ def test_show_rebuilds_the_model_with_its_options(tmp_path):
     assert rebuilt.options == model.options and rebuilt.params == model.params
     assert main(["show", str(tmp_path)]) == EXIT_OK
     assert (tmp_path / "path.png").stat().st_size > 0
+
+
+def test_mine_scenario_writes_clearance_path_metrics_and_pillars(tmp_path):
+    code = main(["run", str(PROBLEMS / "entry_to_crosscut_sim.toml"), "--out", str(tmp_path),
+                 "--set", "simulate.t_final=1", "--quiet"])
+    assert code == EXIT_OK
+    for file in COMMON + TRAIN:
+        assert (tmp_path / file).stat().st_size > 0, file
+    summary = strict_json(tmp_path / "summary.json")
+    metrics, mine = summary["metrics"], summary["metadata"]["mine"]
+    # a 2.8 m wide MBC centred in a 6 m entry: 1.6 m to either rib
+    assert metrics["min_clearance_m"] == pytest.approx(1.6, abs=1e-3)
+    assert len(metrics["max_lateral_offset_m"]) == len(metrics["rms_lateral_offset_m"]) == 3
+    assert max(metrics["max_lateral_offset_m"]) < 1e-6
+    assert len(mine["pillars"]) == 8 and all(len(p) == 4 for p in mine["pillars"])
+    assert mine["layout"]["entry_width"] == 6.0
+    assert summary["metadata"]["scenario"]["initial"]["s_head"] == 20.0
+
+
+def test_linearize_command_writes_the_linear_models(tmp_path):
+    assert main(["linearize", str(PROBLEMS / "linearize_straight.toml"), "--out",
+                 str(tmp_path), "--quiet"]) == EXIT_OK
+    for file in ("linear_global.mat", "linear_path.json", "linear_path_zoh.mat",
+                 "key_bode.png", "result.npz", "summary.json"):
+        assert (tmp_path / file).stat().st_size > 0, file
+    meta = json.loads((tmp_path / "summary.json").read_text())["metadata"]
+    assert meta["scenario"]["linearize"] == {"speed": 0.5, "radius": "inf", "dt": 0.05}
+    assert meta["model_options"]["tail_rail"] == [0.0, 0.0, 0.0]
+    assert main(["show", str(tmp_path)]) == EXIT_OK
+
+
+def test_optimize_without_ocp_scenario_module_is_exit_2(tmp_path, capsys):
+    import importlib.util
+
+    if importlib.util.find_spec("chs_ocp.ocp_scenario") is not None:
+        pytest.skip("chs_ocp.ocp_scenario exists")
+    assert main(["optimize", str(PROBLEMS / "entry_to_crosscut_sim.toml"), "--out",
+                 str(tmp_path / "out"), "--quiet"]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "not available yet" in err and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()

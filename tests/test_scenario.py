@@ -42,14 +42,17 @@ def write(tmp_path: Path, text: str) -> Path:
 def test_shipped_scenarios_load_and_fit_their_models(path):
     scenario = load_scenario(path)
     assert scenario.name == path.stem
-    assert scenario.run is RunKind.SIMULATE
     model = scenario.load_model()
+    model.initial_state()  # the placement is possible
+    assert scenario.initial.state(model, scenario.path).shape == (model.nx,)
+    if scenario.run is RunKind.LINEARIZE:
+        assert scenario.linearize is not None and scenario.linearize.speed > 0
+        return
+    assert scenario.run is RunKind.SIMULATE
     sim = scenario.simulate
     u = scenario.controls_array(sim.dt, sim.t_final, model.nu)
     assert u.shape == (time_grid(sim.t_final, sim.dt).size - 1, model.nu)
     assert np.all(np.isfinite(u))
-    model.initial_state()  # the placement is possible
-    assert scenario.initial.state(model).shape == (model.nx,)
 
 
 def test_good_scenario_defaults(tmp_path):
@@ -162,3 +165,112 @@ def test_initial_e_d_outside_travel_is_a_scenario_error():
     with pytest.raises(ScenarioError) as info:
         run_simulation(s)
     assert info.value.key == "initial.e_d" and info.value.source.endswith("(--set)")
+
+
+MINE = """
+[mine]
+entry_width = 6.0
+crosscut_width = 6.0
+pillar_length = 24.0
+pillar_width = 18.0
+crosscut_angle_deg = 90.0
+n_entries = 3
+n_crosscuts = 3
+"""
+ENTRY_PATH = """
+[path]
+entry = 1
+crosscut = 2
+"""
+MODEL_3 = (ROOT / "models" / "chs_3mbc.toml").as_posix()
+TRAIN = GOOD.replace(MODEL_1, MODEL_3).replace("[0.0]", "[0.0, 0.0, 0.0]").replace(
+    "[1.0]", "[1.0, 1.0, 1.0]").replace("[0.5]", "[0.5, 0.5, 0.5]")
+
+
+def test_entry_to_crosscut_scenario_places_the_train_on_the_path():
+    s = load_scenario(ROOT / "problems" / "entry_to_crosscut_sim.toml")
+    assert s.mine.entry_width == 6.0 and s.mine.crosscut_angle_deg == 90.0
+    assert s.initial.s_head == 20.0 and s.path.length > 70.0
+    model = s.load_model()
+    x0 = s.initial.state(model, s.path)
+    proj = s.path.project(x0[0::6], x0[1::6])
+    np.testing.assert_allclose(proj.lateral, 0.0, atol=1e-9)
+    assert proj.s[0] == pytest.approx(20.0) and np.all(np.diff(proj.s) < -15.0)
+    assert s.to_dict()["path"]["crosscut"] == 2 and s.to_dict()["mine"]["n_entries"] == 3
+
+
+def test_segment_path_linearize_and_ocp_tables(tmp_path):
+    text = TRAIN.replace('run = "simulate"', 'run = "linearize"') + """
+[path]
+start = [0.0, 0.0, 90.0]
+[[path.segments]]
+kind = "straight"
+length = 30.0
+[[path.segments]]
+kind = "turn"
+angle_deg = -90.0
+radius = 12.0
+transition_length = 4.0
+[linearize]
+speed = 0.5
+radius = 25
+[ocp]
+horizon = 40
+[ocp.weights]
+time = 1.0
+"""
+    s = load_scenario(write(tmp_path, text))
+    x, y, heading, _ = s.path.point(s.path.length)
+    assert heading == pytest.approx(0.0, abs=1e-12) and x > 12.0 and y > 30.0
+    assert (s.linearize.speed, s.linearize.radius, s.linearize.dt) == (0.5, 25.0, 0.05)
+    assert s.ocp == {"horizon": 40, "weights": {"time": 1.0}}
+    inf = load_scenario(write(tmp_path, text), {"linearize.radius": "inf"})
+    assert inf.linearize.radius == float("inf") and inf.to_dict()["linearize"]["radius"] == "inf"
+
+
+@pytest.mark.parametrize(("extra", "key"), [
+    (MINE.replace("entry_width", "entry_wdith"), "mine.entry_wdith"),
+    (MINE.replace("pillar_width = 18.0", "pillar_width = -1.0"), "mine.pillar_width"),
+    (MINE.replace("n_crosscuts = 3\n", ""), "mine.n_crosscuts"),
+    (MINE + ENTRY_PATH + "radius = 0.0\n", "path.radius"),
+    (MINE + ENTRY_PATH + "sde = 'left'\n", "path.sde"),
+    (MINE + ENTRY_PATH.replace("crosscut = 2", "crosscut = 7"), "path.crosscut"),
+    (MINE + ENTRY_PATH + "side = 'right'\n", "path.side"),
+    (ENTRY_PATH, "path.entry"),
+    (MINE + ENTRY_PATH + "start = [0.0, 0.0, 0.0]\n", "path.entry"),
+    ("[path]\nstart = [0.0, 0.0]\n[[path.segments]]\nkind = 'straight'\nlength = 5.0\n",
+     "path.start"),
+    ("[path]\nstart = [0, 0, 0]\n[[path.segments]]\nkind = 'spiral'\n",
+     "path.segments[0].kind"),
+    ("[path]\nstart = [0, 0, 0]\n[[path.segments]]\nkind = 'straight'\nlength = -5\n",
+     "path.segments[0].length"),
+    ("[path]\nstart = [0, 0, 0]\n[[path.segments]]\nkind = 'turn'\nangle_deg = 10\n"
+     "radius = 5\ntransition_length = 4\n", "path.segments[0].transition_length"),
+    ("[linearize]\nspeed = 0.5\nradius = 'straight'\n", "linearize.radius"),
+    ("[linearize]\nradius = 10\n", "linearize.speed"),
+    ("ocp = 3\n", "ocp"),
+])
+def test_bad_mine_path_linearize_tables_name_the_key(tmp_path, extra, key):
+    text = TRAIN.replace('run = "simulate"\n', 'run = "simulate"\n' + (
+        extra if extra.startswith("ocp") else "")) + ("" if extra.startswith("ocp") else extra)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(write(tmp_path, text))
+    assert info.value.key == key, str(info.value)
+    assert str(info.value).startswith(f"{tmp_path / 'scenario.toml'}: key '{key}'")
+
+
+@pytest.mark.parametrize(("initial", "key"), [
+    ("[initial]\ns_head = 20.0\nx = 1.0\n", "initial.x"),
+    ("[initial]\ns_head = 20.0\n", "initial.s_head"),
+])
+def test_s_head_needs_a_path_and_excludes_x_y_theta(tmp_path, initial, key):
+    extra = MINE + ENTRY_PATH if key == "initial.x" else ""
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(write(tmp_path, TRAIN + extra + initial))
+    assert info.value.key == key
+
+
+def test_linearize_run_needs_its_table(tmp_path):
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(write(tmp_path, GOOD), {"run": "linearize"})
+    assert info.value.key == "linearize"
