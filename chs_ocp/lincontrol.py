@@ -1,38 +1,56 @@
 """Classical path-following designs on the linear path-error model, run on the nonlinear plant.
 
 Two controllers share the step protocol ``controller.step(t, x) -> u`` (also callable as
-``u(t, x)``, the form :func:`chs_ocp.simulate.simulate` takes); both measure the path
-coordinates of the global state (:func:`chs_ocp.linearize.frenet_state`), add a correction
-to the trim track speeds (feedforward) and saturate every track speed at the limit:
+``u(t, x)``, the form :func:`chs_ocp.simulate.simulate` takes). Both follow a *reference*:
+the line or circle of their design trim, or any mine path (:class:`chs_ocp.path.Path`). Every
+control step projects each MBC centre on it (:class:`chs_ocp.pathfollow.PathTracker`: lateral
+offset, heading error, and the curvature ``kappa_i`` at its progress, continued from the
+previous step) and adds a feedback correction to a curvature feed-forward: per MBC the trim
+track speeds plus the kinematic change of the track-speed difference to yaw at ``V kappa_i``,
+``VtR_i, VtL_i = u*_i +- (V kappa_i - Omega*) B_i / 2``. Every track speed is saturated.
 
-- :class:`LQRController`: state feedback ``u = u* - K (z - z*)`` on the path-coordinate state
-  without ``s_1`` (the along-track position, a pure output), ``K`` from ``control.lqr`` or,
-  with a sample time, ``control.dlqr`` on the ZOH model (Bryson weights,
-  :class:`LQRWeights`);
+- :class:`LQRController`: state feedback ``u = u_ff - K (z - z_ref)`` on the measured
+  coordinates of :func:`feedback_model` (per MBC ``e_y, e_psi, v_x, v_y, omega``, and the
+  dolly position ``e_D_i`` carried by MBC i >= 2), ``z_ref`` the trim's with the yaw rates
+  ``V kappa_i``; ``K`` from ``control.lqr`` or, with a sample time, ``control.dlqr`` on the
+  ZOH model (Bryson weights, :class:`LQRWeights`).
 - :class:`PIDController`: per MBC a track-speed difference from the heading error and the
   lateral offset with integral action, ``dV_i = -(k_psi e_psi + k_y e_y + k_i int e_y dt)``,
-  ``VtR = VtR* + dV/2``, ``VtL = VtL* - dV/2``. :func:`design_pid` places the three poles of
-  the kinematic loop ``e_y'' = V omega``, ``omega = dV / B`` at ``-p``.
+  ``VtR = VtR_ff + dV/2``, ``VtL = VtL_ff - dV/2``. :func:`design_pid` places the three
+  poles of the kinematic loop ``e_y'' = V omega``, ``omega = dV / B`` at ``-p``.
 
-:func:`closed_loop` runs a controller on the nonlinear simulator from a perturbed trim and
-:func:`path_metrics` reports what the NMPC reports: maximum and RMS lateral offset per MBC and
-settling times. :func:`loop_margins` gives the loop-at-a-time gain and phase margins at the
-plant inputs.
+Design model: free dollies. The smoothed dolly friction ``mu (|N| + W) sign_eps(v_D)`` is,
+linearized at the trim's ``v_D = 0``, a viscous damper of slope ``mu (|N| + W) / eps_D``
+(about 3e7 N s/m with ``smoothing.dolly_velocity`` = 1e-4 m/s): the linear train has its
+dollies locked, and an LQR designed on it pushes and pulls the MBCs through the pigs (it
+commands MBC 3 ahead at 1 m/s against MBC 2 in a 25 m turn). On the nonlinear plant the
+dollies slide as soon as that force passes their Coulomb capacity ``mu (|N| + W)`` (about
+3 kN), and a dolly runs into its travel limit within two seconds. :func:`feedback_model`
+therefore linearizes the model with the dolly friction removed (``dolly.friction`` and
+``dolly.end_zone_friction`` = 0; the trim is the same, a dolly at rest carries no friction)
+and weights the dolly positions: the design regulates the spacing with the tracks, which
+the plant can do, and treats the friction as a disturbance.
+
+:func:`closed_loop` runs a controller on the nonlinear simulator from a perturbed trim;
+:func:`chs_ocp.pathfollow.follow_path` along a mine path; both report
+:func:`chs_ocp.pathfollow.path_metrics`. :func:`loop_margins` gives the loop-at-a-time gain
+and phase margins at the plant inputs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import control
 import numpy as np
 
-from chs_ocp.linearize import discretize, frenet_state, path_error_model
+from chs_ocp.linearize import discretize, path_error_model
 from chs_ocp.model import Model
+from chs_ocp.pathfollow import PathErrors, PathTracker, Reference, offset_state, run_closed_loop
 from chs_ocp.results import Result
-from chs_ocp.simulate import SimOptions, simulate
-from chs_ocp.trim import ReferencePath, Trim
+from chs_ocp.trim import Trim
 
 __all__ = [
     "LQRController",
@@ -42,11 +60,10 @@ __all__ = [
     "closed_loop",
     "design_lqr",
     "design_pid",
+    "feedback_model",
+    "free_dolly_model",
     "loop_margins",
-    "path_metrics",
-    "perturbed_state",
     "pid_transfer",
-    "reduced_path_model",
 ]
 
 
@@ -66,8 +83,8 @@ class LQRWeights:
         Acceptable error of ``v_y`` [m/s].
     yaw_rate : float
         Acceptable error of ``omega`` [rad/s].
-    spacing : float
-        Acceptable error of the arc spacings ``ds_i`` [m].
+    dolly : float
+        Acceptable error of the dolly positions ``e_D_i`` [m].
     track_speed : float
         Acceptable track-speed correction [m/s].
     """
@@ -77,44 +94,78 @@ class LQRWeights:
     speed: float = 0.05
     lateral_speed: float = 0.05
     yaw_rate: float = 0.05
-    spacing: float = 0.5
+    dolly: float = 0.5
     track_speed: float = 0.2
 
     def scale(self, state: str) -> float:
-        """Scale of a path-coordinate state name (``ey_2`` -> ``lateral_offset``)."""
+        """Scale of a feedback-coordinate name (``ey_2`` -> ``lateral_offset``)."""
         kind = state.rsplit("_", 1)[0]
         return {"ey": self.lateral_offset, "epsi": self.heading_error, "vx": self.speed,
-                "vy": self.lateral_speed, "omega": self.yaw_rate, "ds": self.spacing}[kind]
+                "vy": self.lateral_speed, "omega": self.yaw_rate, "e_D": self.dolly}[kind]
 
 
-def reduced_path_model(sys: control.StateSpace) -> control.StateSpace:
-    """The path-error model without the along-track position ``s_1``.
+def free_dolly_model(model: Model) -> Model:
+    """The model with frictionless dollies (``dolly.friction = dolly.end_zone_friction = 0``).
+
+    The design model of :func:`feedback_model` (see the module docstring).
+    """
+    params = model.params
+    dolly = dataclasses.replace(params.dolly, friction=0.0, end_zone_friction=0.0)
+    return dataclasses.replace(model, params=dataclasses.replace(params, dolly=dolly))
+
+
+def feedback_names(n_mbc: int) -> list[str]:
+    """Feedback coordinates ``ey_1, epsi_1, vx_1, vy_1, omega_1, e_D_2, ey_2, ...``."""
+    return [name for i in range(1, n_mbc + 1)
+            for name in ([f"e_D_{i}"] if i > 1 else []) + [
+                f"{k}_{i}" for k in ("ey", "epsi", "vx", "vy", "omega")]]
+
+
+def feedback_model(model: Model, trim: Trim, free_dollies: bool = True) -> control.StateSpace:
+    """Linear model about a trim in the coordinates the controllers measure.
+
+    The path-error model (:func:`chs_ocp.linearize.path_error_model`) without the
+    along-track position ``s_1`` (a pure output about a trim: its column of A vanishes), with
+    every arc spacing ``ds_i`` replaced by the dolly position ``e_D_i`` on MBC i (a change of
+    coordinates ``z' = T z``, ``T`` the exact Jacobian of ``e_D`` in path coordinates; on a
+    circle ``e_D`` also depends on the lateral and heading errors).
 
     Parameters
     ----------
-    sys : control.StateSpace
-        :func:`chs_ocp.linearize.path_error_model` output.
+    model : Model
+        Plant model.
+    trim : Trim
+        Operating point.
+    free_dollies : bool
+        Linearize :func:`free_dolly_model` (default; see the module docstring) instead of
+        ``model`` itself.
 
     Returns
     -------
     control.StateSpace
-        States ``ey_1, epsi_1, vx_1, vy_1, omega_1, ds_2, ...`` (6N - 1), all of them as
-        outputs.
+        States :func:`feedback_names` (6N - 1), all of them outputs; inputs the track speeds.
 
     Raises
     ------
     ValueError
-        If ``s_1`` enters the dynamics (its column of A must vanish).
+        If ``s_1`` enters the dynamics (not a trim).
     """
-    k = sys.state_labels.index("s_1")
+    design = free_dolly_model(model) if free_dollies else model
+    n = model.n_mbc
+    dollies = [f"e_D_{i}" for i in range(2, n + 1)]
+    sys = path_error_model(design, trim, outputs=dollies)
     a = np.asarray(sys.A)
-    if np.max(np.abs(a[:, k])) > 1e-9 * max(1.0, np.max(np.abs(a))):
+    if np.max(np.abs(a[:, 0])) > 1e-9 * max(1.0, np.max(np.abs(a))):
         raise ValueError("s_1 enters the dynamics: not a path-error model about a trim")
-    keep = [i for i in range(a.shape[0]) if i != k]
-    names = [sys.state_labels[i] for i in keep]
-    return control.ss(a[np.ix_(keep, keep)], np.asarray(sys.B)[keep], np.eye(len(keep)),
-                      np.zeros((len(keep), sys.ninputs)), states=names,
-                      inputs=sys.input_labels, outputs=names, name=f"{sys.name}_reduced")
+    t = np.eye(model.nx)
+    for k in range(n - 1):
+        t[6 * (k + 1)] = np.asarray(sys.C)[k]
+    t = t[1:, 1:]
+    a_new = t @ a[1:, 1:] @ np.linalg.inv(t)
+    names = feedback_names(n)
+    return control.ss(a_new, t @ np.asarray(sys.B)[1:], np.eye(len(names)),
+                      np.zeros((len(names), model.nu)), states=names, inputs=sys.input_labels,
+                      outputs=names, name=f"{sys.name}_feedback")
 
 
 def _saturate(u: np.ndarray, limit: float) -> np.ndarray:
@@ -122,44 +173,85 @@ def _saturate(u: np.ndarray, limit: float) -> np.ndarray:
     return np.clip(u, -limit, limit)
 
 
-@dataclass(frozen=True)
-class LQRController:
-    """State feedback on the path coordinates: ``u = sat(u* - K (z - z*))``.
+@dataclass
+class _PathController:
+    """Reference tracking and curvature feed-forward shared by the two controllers.
 
     Attributes
     ----------
     model : Model
-        Plant model (its N).
+        Plant model.
     trim : Trim
-        Operating point and reference path.
-    gain : numpy.ndarray, shape (2N, 6N - 1)
-        ``K`` on the states of :func:`reduced_path_model`.
+        Design operating point (speed, track speeds, side-slip).
     max_track_speed : float
         Saturation of every track speed [m/s].
+    reference : Path or ReferencePath, optional
+        The path followed; default the trim's line or circle.
     """
 
     model: Model
     trim: Trim
-    gain: np.ndarray
     max_track_speed: float
-    _z_trim: np.ndarray = field(init=False, repr=False)
+    reference: Reference | None = None
+    _tracker: PathTracker = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_z_trim", self.coordinates(self.trim.x))
+        if self.reference is None:
+            self.reference = self.trim.path
+        self._tracker = PathTracker(self.model, self.reference)
+        self._treads = np.array([m.tread for m in self.model.params.mbcs])
 
-    def coordinates(self, x) -> np.ndarray:
-        """Reduced path-coordinate state (6N - 1,) of a global state (6N,)."""
-        return frenet_state(self.model, self.trim.path, x)[1:]
+    def reset(self) -> None:
+        """Forget the progress along the reference (the next step projects globally)."""
+        self._tracker.reset()
+
+    def _errors(self, x) -> tuple[PathErrors, np.ndarray, np.ndarray]:
+        """Path errors, feed-forward track speeds (2N,) and reference yaw rates (N,)."""
+        e = self._tracker.errors(x)
+        omega = self.trim.speed * e.curvature
+        half = 0.5 * (omega - self.trim.x[5::6]) * self._treads
+        return e, self.trim.u + np.ravel(np.column_stack([half, -half])), omega
+
+
+@dataclass
+class LQRController(_PathController):
+    """State feedback on the measured coordinates: ``u = sat(u_ff - K (z - z_ref))``.
+
+    Attributes
+    ----------
+    gain : numpy.ndarray, shape (2N, 6N - 1)
+        ``K`` on the states of :func:`feedback_model` (passed after ``max_track_speed``).
+    """
+
+    gain: np.ndarray = field(kw_only=True)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        trim_errors = PathTracker(self.model, self.trim.path).errors(self.trim.x)
+        self._z_trim = self.coordinates(self.trim.x, trim_errors)
+        self._omega_rows = [k for k, name in enumerate(feedback_names(self.model.n_mbc))
+                            if name.startswith("omega_")]
+
+    def coordinates(self, x, errors: PathErrors) -> np.ndarray:
+        """Feedback coordinates (6N - 1,) of a state (6N,) with its path errors."""
+        state = np.asarray(x, dtype=float).reshape(self.model.n_mbc, 6)
+        e_d = np.asarray(self.model.functions().reach(state.ravel())[1], dtype=float).ravel()
+        rows = np.column_stack([errors.lateral, errors.heading_err, state[:, 3:]])
+        return np.concatenate([[*([e_d[i - 1]] if i else []), *rows[i]]
+                               for i in range(self.model.n_mbc)])
 
     def step(self, t: float, x) -> np.ndarray:
         """Track speeds (2N,) [m/s] for the state ``x`` (6N,) at time ``t`` [s]."""
-        dz = self.coordinates(x) - self._z_trim
-        return _saturate(self.trim.u - self.gain @ dz, self.max_track_speed)
+        e, u_ff, omega = self._errors(x)
+        z_ref = self._z_trim.copy()
+        z_ref[self._omega_rows] = omega
+        return _saturate(u_ff - self.gain @ (self.coordinates(x, e) - z_ref),
+                         self.max_track_speed)
 
     __call__ = step
 
     def transfer(self) -> control.StateSpace:
-        """The static gain as a system from the reduced states to the inputs (``u = -K z``)."""
+        """The static gain as a system from the feedback coordinates to the inputs."""
         return control.ss(np.zeros((0, 0)), np.zeros((0, self.gain.shape[1])),
                           np.zeros((self.gain.shape[0], 0)), self.gain)
 
@@ -170,35 +262,41 @@ def design_lqr(
     weights: LQRWeights | None = None,
     dt: float | None = None,
     max_track_speed: float = 1.5,
+    reference: Reference | None = None,
+    free_dollies: bool = True,
 ) -> tuple[LQRController, control.StateSpace]:
-    """LQR on the reduced path-error model about a trim.
+    """LQR on :func:`feedback_model` about a trim.
 
     Parameters
     ----------
     model : Model
         Plant model.
     trim : Trim
-        Operating point (straight or turning).
+        Design operating point (straight or turning).
     weights : LQRWeights, optional
         Bryson scales.
     dt : float, optional
         Sample time [s]: ``control.dlqr`` on the ZOH model; None: ``control.lqr``.
     max_track_speed : float
         Saturation [m/s].
+    reference : Path or ReferencePath, optional
+        The path to follow (default the trim's line or circle).
+    free_dollies : bool
+        Design on the frictionless-dolly model (default; see the module docstring).
 
     Returns
     -------
     controller : LQRController
     plant : control.StateSpace
-        The reduced continuous-time path-error model it was designed on.
+        The continuous-time model it was designed on.
     """
     w = weights or LQRWeights()
-    plant = reduced_path_model(path_error_model(model, trim))
+    plant = feedback_model(model, trim, free_dollies)
     q = np.diag([1.0 / w.scale(name) ** 2 for name in plant.state_labels])
     r = np.eye(plant.ninputs) / w.track_speed**2
     gain = control.lqr(plant, q, r)[0] if dt is None else control.dlqr(
         discretize(plant, dt), q, r)[0]
-    return LQRController(model, trim, np.asarray(gain), max_track_speed), plant
+    return LQRController(model, trim, max_track_speed, reference, gain=np.asarray(gain)), plant
 
 
 @dataclass(frozen=True)
@@ -247,49 +345,42 @@ def design_pid(model: Model, trim: Trim, pole: float = 0.3) -> tuple[PIDGains, .
 
 
 @dataclass
-class PIDController:
+class PIDController(_PathController):
     """Per-MBC PI(D) heading-and-offset controller (stateful: the integrals).
+
+    The integral of an MBC is frozen while its tracks saturate (anti-windup by conditional
+    integration).
 
     Attributes
     ----------
-    model : Model
-        Plant model.
-    trim : Trim
-        Operating point and reference path.
     gains : tuple of PIDGains
-        One per MBC (:func:`design_pid`).
-    max_track_speed : float
-        Saturation [m/s]; the integral is frozen while an MBC's tracks saturate
-        (anti-windup by conditional integration).
+        One per MBC (:func:`design_pid`; passed after ``max_track_speed``).
     """
 
-    model: Model
-    trim: Trim
-    gains: tuple[PIDGains, ...]
-    max_track_speed: float = 1.5
-    _integral: np.ndarray = field(init=False, repr=False)
-    _last: tuple[float, np.ndarray] | None = field(init=False, repr=False, default=None)
+    gains: tuple[PIDGains, ...] = field(kw_only=True)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
+        self._k = {a: np.array([getattr(g, a) for g in self.gains])
+                   for a in ("heading", "offset", "integral")}
         self.reset()
 
     def reset(self) -> None:
-        """Zero the integrals."""
+        """Zero the integrals and forget the progress along the reference."""
+        super().reset()
         self._integral = np.zeros(self.model.n_mbc)
-        self._last = None
+        self._last: tuple[float, np.ndarray] | None = None
 
     def step(self, t: float, x) -> np.ndarray:
         """Track speeds (2N,) [m/s] for the state ``x`` (6N,) at time ``t`` [s]."""
-        z = frenet_state(self.model, self.trim.path, x)
-        e_y = z[1::6]
-        e_psi = z[2::6] + self.trim.sideslip  # deviation from the trim heading error
+        e, u_ff, _ = self._errors(x)
+        e_psi = e.heading_err + self.trim.sideslip  # deviation from the trim heading error
         if self._last is not None:
             t_last, unsaturated = self._last
-            self._integral += unsaturated * e_y * (t - t_last)
-        k_psi, k_y, k_i = (np.array([getattr(g, a) for g in self.gains])
-                           for a in ("heading", "offset", "integral"))
-        diff = -(k_psi * e_psi + k_y * e_y + k_i * self._integral)
-        u = self.trim.u + np.ravel(np.column_stack([0.5 * diff, -0.5 * diff]))
+            self._integral += unsaturated * e.lateral * (t - t_last)
+        k = self._k
+        diff = -(k["heading"] * e_psi + k["offset"] * e.lateral + k["integral"] * self._integral)
+        u = u_ff + np.ravel(np.column_stack([0.5 * diff, -0.5 * diff]))
         sat = _saturate(u, self.max_track_speed)
         self._last = (t, np.all((sat == u).reshape(-1, 2), axis=1).astype(float))
         return sat
@@ -361,78 +452,6 @@ def loop_margins(
     return out
 
 
-def perturbed_state(model: Model, trim: Trim, offset: float, heading: float) -> np.ndarray:
-    """The trim state with every MBC moved left of the path and turned.
-
-    Parameters
-    ----------
-    model : Model
-        The model.
-    trim : Trim
-        Operating point and reference path.
-    offset : float
-        Added lateral offset [m] (left positive).
-    heading : float
-        Added heading error [rad].
-
-    Returns
-    -------
-    numpy.ndarray, shape (6N,)
-        Global state, body velocities of the trim.
-    """
-    x = np.array(trim.x, dtype=float)
-    path: ReferencePath = trim.path
-    for j in range(model.n_mbc):
-        s, e_y, e_psi = (float(v) for v in path.coordinates(*x[6 * j : 6 * j + 3]))
-        x[6 * j : 6 * j + 3] = [float(v) for v in path.pose(s, e_y + offset, e_psi + heading)]
-    return x
-
-
-def path_metrics(result: Result, model: Model, path: ReferencePath, band: float = 0.03) -> dict:
-    """Path-following metrics of a run (the ones the NMPC reports).
-
-    Parameters
-    ----------
-    result : Result
-        A simulation of ``model``.
-    model : Model
-        Its model.
-    path : ReferencePath
-        Reference line or circle.
-    band : float
-        Settling band of the lateral offset [m].
-
-    Returns
-    -------
-    dict
-        Lists per MBC: ``max_lateral_offset_m``, ``rms_lateral_offset_m``,
-        ``final_lateral_offset_m``, ``max_heading_error_deg``, ``settling_time_s`` (after
-        which ``|e_y| <= band`` to the end; None if never); scalars ``max_track_speed_m_s``
-        and ``success``.
-    """
-    z = np.array([frenet_state(model, path, x) for x in result.x])
-    e_y, e_psi = z[:, 1::6], z[:, 2::6]
-    settle = []
-    for col in e_y.T:
-        outside = np.nonzero(np.abs(col) > band)[0]
-        if outside.size == 0:
-            settle.append(0.0)
-        elif outside[-1] == col.size - 1:
-            settle.append(None)
-        else:
-            settle.append(float(result.t[outside[-1] + 1]))
-    return {
-        "max_lateral_offset_m": np.max(np.abs(e_y), axis=0).tolist(),
-        "rms_lateral_offset_m": np.sqrt(np.mean(e_y**2, axis=0)).tolist(),
-        "final_lateral_offset_m": e_y[-1].tolist(),
-        "max_heading_error_deg": np.degrees(np.max(np.abs(e_psi), axis=0)).tolist(),
-        "settling_time_s": settle,
-        "settling_band_m": band,
-        "max_track_speed_m_s": float(np.max(np.abs(result.u))),
-        "success": bool(result.success),
-    }
-
-
 def closed_loop(
     model: Model,
     trim: Trim,
@@ -462,22 +481,12 @@ def closed_loop(
     dt : float
         Control period [s] (zero-order hold).
     band : float
-        Settling band [m] of :func:`path_metrics`.
+        Settling band [m] of :func:`chs_ocp.pathfollow.path_metrics`.
 
     Returns
     -------
     Result
-        The simulation, with ``ey_i`` and ``epsi_i`` added to its outputs and
-        :func:`path_metrics` as its ``metrics``.
+        :func:`chs_ocp.pathfollow.run_closed_loop` on the trim's line or circle.
     """
-    if hasattr(controller, "reset"):
-        controller.reset()
-    x0 = perturbed_state(model, trim, offset, heading)
-    res = simulate(model, x0, controller, t_final, dt=dt,
-                   options=SimOptions(reltol=1e-6, abstol=1e-8))
-    z = np.array([frenet_state(model, trim.path, x) for x in res.x])
-    for i in range(model.n_mbc):
-        res.outputs[f"ey_{i + 1}"] = z[:, 6 * i + 1]
-        res.outputs[f"epsi_{i + 1}"] = z[:, 6 * i + 2]
-    res.metrics = path_metrics(res, model, trim.path, band)
-    return res
+    x0 = offset_state(model, trim.path, trim.x, offset, heading)
+    return run_closed_loop(model, trim.path, controller, x0, t_final, dt, band)

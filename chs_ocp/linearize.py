@@ -176,14 +176,17 @@ def _path_dynamics(model: Model, path: ReferencePath) -> ca.Function:
         parts += [*path.pose(arc[j], e_y, e_psi), vx, vy, om]
         s_dot = (vx * ca.cos(e_psi) - vy * ca.sin(e_psi)) / (1.0 - kappa * e_y)
         rates.append([s_dot, vx * ca.sin(e_psi) + vy * ca.cos(e_psi), om - kappa * s_dot])
-    xdot = model.dynamics()(ca.vertcat(*parts), u)
+    x = ca.vertcat(*parts)
+    xdot = model.dynamics()(x, u)
     zdot = []
     for j in range(n):
         along = rates[j][0] if j == 0 else rates[j - 1][0] - rates[j][0]
         zdot += [along, rates[j][1], rates[j][2], xdot[6 * j + 3 : 6 * j + 6]]
     zdot = ca.vertcat(*zdot)
-    return ca.Function("path_dynamics", [z, u], [zdot, ca.jacobian(zdot, z), ca.jacobian(zdot, u)],
-                       ["z", "u"], ["zdot", "A", "B"])
+    y = ca.vertcat(z, *model.outputs()(x, u))
+    return ca.Function("path_dynamics", [z, u], [zdot, ca.jacobian(zdot, z), ca.jacobian(zdot, u),
+                                                 ca.jacobian(y, z), ca.jacobian(y, u)],
+                       ["z", "u"], ["zdot", "A", "B", "C", "D"])
 
 
 def frenet_state(model: Model, path: ReferencePath, x) -> np.ndarray:
@@ -227,7 +230,8 @@ def path_error_model(
     trim : Trim
         Steady motion (:func:`chs_ocp.trim.trim`); its ``path`` is the reference.
     outputs : sequence of str, optional
-        Names among :func:`path_state_names`; default ``ey_i, epsi_i`` of every MBC
+        Names among :func:`path_state_names` and the model's named outputs (e.g.
+        ``e_D_2``, the dolly position on MBC 2); default ``ey_i, epsi_i`` of every MBC
         (lateral offset [m], left positive, and heading error [rad]).
     name : str
         Name of the system.
@@ -241,11 +245,11 @@ def path_error_model(
     states = path_state_names(model.n_mbc)
     if outputs is None:
         outputs = [f"{k}_{i}" for i in range(1, model.n_mbc + 1) for k in ("ey", "epsi")]
-    rows = _select(outputs, states)
+    rows = _select(outputs, (*states, *model.output_names))
     z = frenet_state(model, trim.path, trim.x)
-    _, a, b = (np.asarray(v, dtype=float) for v in _path_dynamics(model, trim.path)(z, trim.u))
-    c = np.eye(model.nx)[rows]
-    return control.ss(a, b, c, np.zeros((len(rows), model.nu)), states=list(states),
+    _, a, b, c, d = (np.asarray(v, dtype=float)
+                     for v in _path_dynamics(model, trim.path)(z, trim.u))
+    return control.ss(a, b, c[rows], d[rows], states=list(states),
                       inputs=list(model.input_names), outputs=list(outputs), name=name)
 
 

@@ -36,14 +36,21 @@ import casadi as ca
 import numpy as np
 
 from chs_ocp.model import Model
+from chs_ocp.path import Projection
 from chs_ocp.steady import build_rootfinder, solve_root
 
 __all__ = ["ReferencePath", "Trim", "TrimError", "TrimOptions", "trim"]
 
 
+def _lib(*values):
+    """``casadi`` if any value is a CasADi expression, else ``numpy`` (numbers, arrays)."""
+    return ca if any(isinstance(v, ca.SX | ca.MX | ca.DM) for v in values) else np
+
+
 def _wrap(angle):
-    """Angle wrapped to (-pi, pi] (numbers or CasADi expressions)."""
-    return ca.atan2(ca.sin(angle), ca.cos(angle))
+    """Angle wrapped to (-pi, pi] (numbers, arrays or CasADi expressions)."""
+    lib = _lib(angle)
+    return lib.arctan2(lib.sin(angle), lib.cos(angle))
 
 
 @dataclass(frozen=True)
@@ -83,19 +90,21 @@ class ReferencePath:
         return math.inf if self.curvature == 0.0 else 1.0 / self.curvature
 
     def pose(self, s, e_y=0.0, e_psi=0.0) -> tuple:
-        """Global pose ``(X, Y, theta)`` of the path coordinates (numbers or CasADi SX)."""
+        """Global pose ``(X, Y, theta)`` of the path coordinates (numbers, arrays or SX)."""
+        lib = _lib(s, e_y, e_psi)
         kappa = self.curvature
         psi = self.heading + kappa * s
         if kappa == 0.0:
             px = self.x0 + s * math.cos(self.heading)
             py = self.y0 + s * math.sin(self.heading)
         else:
-            px = self.x0 + (ca.sin(psi) - math.sin(self.heading)) / kappa
-            py = self.y0 - (ca.cos(psi) - math.cos(self.heading)) / kappa
-        return px - e_y * ca.sin(psi), py + e_y * ca.cos(psi), psi + e_psi
+            px = self.x0 + (lib.sin(psi) - math.sin(self.heading)) / kappa
+            py = self.y0 - (lib.cos(psi) - math.cos(self.heading)) / kappa
+        return px - e_y * lib.sin(psi), py + e_y * lib.cos(psi), psi + e_psi
 
     def coordinates(self, x, y, theta) -> tuple:
-        """Path coordinates ``(s, e_y, e_psi)`` of a pose (numbers or CasADi SX)."""
+        """Path coordinates ``(s, e_y, e_psi)`` of a pose (numbers, arrays or SX)."""
+        lib = _lib(x, y, theta)
         kappa, h = self.curvature, self.heading
         dx, dy = x - self.x0, y - self.y0
         if kappa == 0.0:
@@ -105,10 +114,54 @@ class ReferencePath:
         # centre C = start + n0 / kappa; the radius vector turns by kappa s along the path
         cx, cy = -math.sin(h) / kappa - dx, math.cos(h) / kappa - dy  # point -> centre
         r0x, r0y = math.sin(h) / kappa, -math.cos(h) / kappa  # centre -> start
-        turned = ca.atan2(r0x * -cy - r0y * -cx, r0x * -cx + r0y * -cy)
+        turned = lib.arctan2(r0x * -cy - r0y * -cx, r0x * -cx + r0y * -cy)
         s = turned / kappa
-        e_y = 1.0 / kappa - math.copysign(1.0, kappa) * ca.sqrt(cx**2 + cy**2)
+        e_y = 1.0 / kappa - math.copysign(1.0, kappa) * lib.sqrt(cx**2 + cy**2)
         return s, e_y, _wrap(theta - h - turned)
+
+    def point(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Pose and curvature at arc length ``s`` (the interface of :meth:`Path.point`).
+
+        Parameters
+        ----------
+        s : float or array_like
+            Arc length [m].
+
+        Returns
+        -------
+        x, y, heading, curvature : numpy.ndarray
+            Of the shape of ``s`` [m, m, rad, 1/m].
+        """
+        s = np.asarray(s, dtype=float)
+        return (*self.pose(s), np.full(s.shape, self.curvature))
+
+    def project(self, x, y, heading=None, s_guess=None, window: float = math.inf) -> Projection:
+        """Nearest path point of positions (the interface of :meth:`Path.project`).
+
+        Parameters
+        ----------
+        x, y : float or array_like
+            Positions [m] (broadcast together).
+        heading : float or array_like, optional
+            Headings [rad] for the heading error.
+        s_guess : float or array_like, optional
+            Previous progress [m]: on a circle ``s`` is continued from it (the turn nearest
+            to it) instead of being taken within half a turn of the start.
+        window : float
+            Unused (a line or circle has one nearest point); kept for the common interface.
+
+        Returns
+        -------
+        chs_ocp.path.Projection
+            ``s`` [m], ``lateral`` [m] (left positive), ``heading_err`` [rad] or None.
+        """
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        theta = np.zeros(x.shape) if heading is None else np.broadcast_to(heading, x.shape)
+        s, e_y, e_psi = self.coordinates(x, y, theta)
+        if s_guess is not None:
+            s = s_guess + self.arc_difference(s, np.asarray(s_guess, dtype=float))
+        return Projection(np.asarray(s, dtype=float), np.asarray(e_y, dtype=float),
+                          None if heading is None else np.asarray(e_psi, dtype=float))
 
     def arc_difference(self, s_ahead, s_behind):
         """Arc length from ``s_behind`` to ``s_ahead`` [m] (on a circle, within half a turn)."""

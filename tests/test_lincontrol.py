@@ -1,4 +1,4 @@
-"""LQR and PID path following: margins, and closed loop on the nonlinear one-MBC model."""
+"""LQR and PID path following: margins, closed loop on the nonlinear plant, mine paths."""
 
 from __future__ import annotations
 
@@ -14,16 +14,23 @@ from chs_ocp.lincontrol import (
     closed_loop,
     design_lqr,
     design_pid,
+    feedback_model,
     loop_margins,
     pid_transfer,
-    reduced_path_model,
 )
-from chs_ocp.linearize import path_error_model
+from chs_ocp.mine import MineLayout, path_entry_to_crosscut
 from chs_ocp.model import load_model
+from chs_ocp.path import place_train
+from chs_ocp.pathfollow import PathTracker, follow_path
 from chs_ocp.trim import trim
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 ONE = load_model(MODELS / "mbc_coal_dust.toml")
+CHAIN = load_model(MODELS / "chs_3mbc.toml")
+# a panel the train fits through on the centreline: 60 deg crosscuts, 8 m openings
+LAYOUT = MineLayout(entry_width=8.0, crosscut_width=8.0, crosscut_angle_deg=60.0)
+MINE_PATH = path_entry_to_crosscut(LAYOUT, 1, 2, "left", exit=45.0, radius=12.0,
+                                   transition_length=4.0)
 
 
 @pytest.mark.parametrize("radius", [math.inf, 25.0])
@@ -49,12 +56,12 @@ def test_pid_closed_loop_respects_saturation():
     """PID with a tight track-speed limit: saturates, stays within it, still converges."""
     tr = trim(ONE, 0.5)
     gains = design_pid(ONE, tr, pole=0.3)
-    controller = PIDController(ONE, tr, gains, max_track_speed=0.6)
+    controller = PIDController(ONE, tr, 0.6, gains=gains)
     res = closed_loop(ONE, tr, controller, 40.0)
     assert res.success
     assert res.metrics["max_track_speed_m_s"] == pytest.approx(0.6)
     assert abs(res.metrics["final_lateral_offset_m"][0]) < 0.01
-    plant = reduced_path_model(path_error_model(ONE, tr))
+    plant = feedback_model(ONE, tr)
     idx = [plant.state_labels.index(n) for n in ("ey_1", "epsi_1")]
     measured = control.ss(plant.A, plant.B, plant.C[idx], plant.D[idx])
     margins = loop_margins(measured, pid_transfer(gains))
@@ -69,3 +76,70 @@ def test_pid_design_places_the_kinematic_poles():
     tread = ONE.params.mbcs[0].tread
     roots = np.roots([1.0, g.heading / tread, 0.5 * g.offset / tread, 0.5 * g.integral / tread])
     np.testing.assert_allclose(roots, -0.4, atol=1e-4)
+
+
+def test_train_lqr_in_a_turn_needs_the_free_dolly_design():
+    """3-MBC train, 25 m turn: the LQR of the free-dolly model removes 0.3 m and 3 deg; the
+    same design on the locked-dolly linearization drives dolly 3 into its travel limit."""
+    tr = trim(CHAIN, 0.5, 25.0)
+    controller, plant = design_lqr(CHAIN, tr, dt=0.05)
+    assert "e_D_3" in plant.state_labels
+    res = closed_loop(CHAIN, tr, controller, 10.0)
+    assert res.success, res.message
+    assert max(map(abs, res.metrics["final_lateral_offset_m"])) < 0.04  # from 0.3 m in 10 s
+    assert res.metrics["min_dolly_margin_m"] > 1.0
+    locked, _ = design_lqr(CHAIN, tr, dt=0.05, free_dollies=False)
+    failed = closed_loop(CHAIN, tr, locked, 3.0)
+    assert not failed.success and "dolly 3" in failed.message
+
+
+def test_free_dolly_turn_spacing_mode_is_stabilized():
+    """Free dollies in a turn have an unstable spacing mode; the LQR stabilizes it."""
+    tr = trim(CHAIN, 0.5, 25.0)
+    sys = feedback_model(CHAIN, tr)
+    poles = np.linalg.eigvals(sys.A)
+    assert np.max(poles.real) > 0.0  # free dollies in a turn: an unstable spacing mode
+    closed = np.asarray(sys.A) - np.asarray(sys.B) @ design_lqr(CHAIN, tr)[0].gain
+    assert np.max(np.linalg.eigvals(closed).real) < 0.0
+
+
+def test_tracker_continues_the_progress_along_a_mine_path():
+    """Projection with continuation: the progress of every MBC on the path, from a train laid
+    on it, and a lateral offset that matches the displacement."""
+    path = MINE_PATH
+    x = place_train(CHAIN, path, 45.0, 0.5)
+    tracker = PathTracker(CHAIN, path)
+    e = tracker.errors(x)
+    assert e.s[0] == pytest.approx(45.0, abs=1e-6)
+    np.testing.assert_allclose(e.lateral, 0.0, atol=1e-6)
+    assert e.curvature[0] > 0.0 and e.curvature[2] == 0.0  # MBC 1 in the turn, MBC 3 not
+    assert np.all(np.diff(tracker.errors(x).s) < 0.0)
+
+
+def test_mine_path_following_converges_on_the_straight():
+    """Along a mine path (LQR gains of the straight trim): 0.3 m initial offset on the
+    approach straight is removed, clear of the pillars."""
+    tr = trim(CHAIN, 0.5)
+    controller = design_lqr(CHAIN, tr, dt=0.05, reference=MINE_PATH)[0]
+    res = follow_path(CHAIN, MINE_PATH, controller, 10.0, s_head=20.0, speed=0.5, offset=0.3,
+                      layout=LAYOUT)
+    assert res.success, res.message
+    assert max(map(abs, res.metrics["final_lateral_offset_m"])) < 0.05
+    assert res.metrics["min_clearance_m"] > 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["LQR", "PID"])
+def test_mine_crosscut_turn_closed_loop(kind):
+    """The whole crosscut turn (60 deg, 8 m openings, 12 m radius): through the turn without
+    touching a pillar, offsets below 0.1 m once settled, dollies within their travel."""
+    tr = trim(CHAIN, 0.5)
+    controller = (design_lqr(CHAIN, tr, dt=0.05, reference=MINE_PATH)[0] if kind == "LQR" else
+                  PIDController(CHAIN, tr, 1.5, MINE_PATH, gains=design_pid(CHAIN, tr)))
+    res = follow_path(CHAIN, MINE_PATH, controller, 150.0, s_head=20.0, speed=0.5, offset=0.3,
+                      layout=LAYOUT)
+    assert res.success, res.message
+    assert res.metrics["min_clearance_m"] > 0.3
+    assert res.metrics["min_dolly_margin_m"] > 0.3
+    late = np.abs(np.column_stack([res.outputs[f"ey_{i}"] for i in (1, 2, 3)]))[res.t > 30.0]
+    assert np.max(late) < 0.1
