@@ -13,7 +13,8 @@ import numpy as np
 
 from chs_ocp import chain
 from chs_ocp.chain import ChainFunctions, ChainOptions, pin_loads
-from chs_ocp.params import GRAVITY, ModelFileError, ModelParams, load_params
+from chs_ocp.model_file import ModelFileError, load_params
+from chs_ocp.params import GRAVITY, ModelParams
 from chs_ocp.terrain import min_end_pressure
 
 ModelOptions = ChainOptions

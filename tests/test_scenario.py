@@ -48,6 +48,11 @@ def test_shipped_scenarios_load_and_fit_their_models(path):
     if scenario.run is RunKind.LINEARIZE:
         assert scenario.linearize is not None and scenario.linearize.speed > 0
         return
+    if scenario.run is RunKind.OCP:
+        from chs_ocp.ocp_scenario import ocp_spec
+
+        assert ocp_spec(scenario).problem in ("turn", "straight_run", "tracking")
+        return
     assert scenario.run is RunKind.SIMULATE
     sim = scenario.simulate
     u = scenario.controls_array(sim.dt, sim.t_final, model.nu)
