@@ -40,7 +40,7 @@ from chs_ocp.model import Model, ModelOptions
 from chs_ocp.model_file import params_from_dict
 from chs_ocp.plots import plot_result
 from chs_ocp.results import SUMMARY_FILE, Result, load_result
-from chs_ocp.runs import OcpNotAvailableError, run_scenario
+from chs_ocp.runs import run_scenario
 from chs_ocp.scenario import RunKind, load_scenario
 from chs_ocp.topview import ANIMATION_FILE, animate_result
 
@@ -158,8 +158,6 @@ def _run(args: argparse.Namespace) -> int:
     try:
         result = run_scenario(scenario, out, kind, model=model, progress=progress,
                               note=lambda text: _note(args, text))
-    except OcpNotAvailableError as exc:
-        raise UsageError(f"{args.file}: {exc}") from exc
     finally:
         if isinstance(progress, _Progress):
             progress.finish()

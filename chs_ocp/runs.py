@@ -30,7 +30,6 @@ from chs_ocp.simulate import simulate
 from chs_ocp.topview import ANIMATION_FILE, BACKGROUND_COLOUR, Background, animate_result
 
 __all__ = [
-    "OcpNotAvailableError",
     "add_mine_and_path",
     "background",
     "clearance_metrics",
@@ -272,10 +271,6 @@ def write_outputs(result: Result, model: Model, out_dir: str | os.PathLike,
     return out
 
 
-class OcpNotAvailableError(RuntimeError):
-    """``run = "ocp"`` / ``chs-ocp optimize`` before ``chs_ocp.ocp_scenario`` exists."""
-
-
 def run_linearization(scenario: Scenario, out_dir: str | os.PathLike,
                       model: Model | None = None) -> Result:
     """Trim and linearize the scenario's model (``chs_ocp.linearize.run_linearize``).
@@ -308,20 +303,9 @@ def run_linearization(scenario: Scenario, out_dir: str | os.PathLike,
 
 def run_optimization(scenario: Scenario, out_dir: str | os.PathLike,
                      progress: Callable[..., None] | None = None) -> Result:
-    """Solve the scenario's trajectory optimization (``chs_ocp.ocp_scenario.run_ocp``).
+    """Solve the scenario's trajectory optimization (``chs_ocp.ocp_scenario.run_ocp``)."""
+    from chs_ocp.ocp_scenario import run_ocp  # ocp_scenario imports this module's neighbours
 
-    Raises
-    ------
-    OcpNotAvailableError
-        If ``chs_ocp.ocp_scenario`` is not installed yet.
-    """
-    try:
-        from chs_ocp.ocp_scenario import run_ocp
-    except ModuleNotFoundError as exc:
-        if exc.name != "chs_ocp.ocp_scenario":
-            raise
-        raise OcpNotAvailableError("trajectory optimization (run = 'ocp', chs-ocp optimize) is "
-                                   "not available yet: chs_ocp.ocp_scenario is missing") from exc
     return run_ocp(scenario, out_dir, progress=progress)
 
 
@@ -359,8 +343,6 @@ def run_scenario(scenario: Scenario, out_dir: str | os.PathLike, kind: RunKind |
         Missing tables for the kind of run, a placement that does not fit the model.
     NotImplementedError
         ``run = "mpc"`` (not available yet).
-    OcpNotAvailableError
-        ``run = "ocp"`` before ``chs_ocp.ocp_scenario`` exists.
     """
     kind = scenario.run if kind is None else RunKind(kind)
     if kind is RunKind.LINEARIZE:

@@ -125,3 +125,11 @@ def test_curved_state_is_possible_and_turning(bench):
     e_d = [float(v) for v in model.functions().reach(x)[1].full().ravel()]
     mid = 0.5 * (model.params.dolly.travel_min + model.params.dolly.travel_max)
     assert e_d == pytest.approx([mid] * 3)
+
+
+def test_bench_ocp_quick(bench, tmp_path):
+    rows = bench("bench_ocp").main(["--quick", "--out", str(tmp_path)])
+    check_outputs(tmp_path, "ocp", {"problem", "transcription", "solver", "success",
+                                    "final_time_s", "iterations", "solve_s"})
+    assert [r["success"] for r in rows] == [True]
+    assert rows[0]["final_time_s"] > 20.0  # at least distance / speed limit

@@ -211,13 +211,10 @@ def test_linearize_command_writes_the_linear_models(tmp_path):
     assert main(["show", str(tmp_path)]) == EXIT_OK
 
 
-def test_optimize_without_ocp_scenario_module_is_exit_2(tmp_path, capsys):
-    import importlib.util
-
-    if importlib.util.find_spec("chs_ocp.ocp_scenario") is not None:
-        pytest.skip("chs_ocp.ocp_scenario exists")
+def test_optimize_without_ocp_table_is_exit_2(tmp_path, capsys):
+    """A scenario without an [ocp] table: one line naming the key, exit 2, nothing written."""
     assert main(["optimize", str(PROBLEMS / "entry_to_crosscut_sim.toml"), "--out",
                  str(tmp_path / "out"), "--quiet"]) == EXIT_BAD_INPUT
     err = capsys.readouterr().err
-    assert "not available yet" in err and err.count("\n") == 1
+    assert "key 'ocp'" in err and err.count("\n") == 1
     assert not (tmp_path / "out").exists()
