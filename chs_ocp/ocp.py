@@ -326,6 +326,13 @@ def solve(
         value, success = sol.value, True
     except RuntimeError as exc:  # solver failure: report it with the last iterate
         value, success, error = opti.debug.value, False, str(exc).strip().splitlines()[-1]
+        try:
+            value(big_t)
+        except RuntimeError:  # the solver did not start (e.g. fatrop's structure detection)
+            initial = opti.initial()
+
+            def value(expr, initial=initial):
+                return opti.debug.value(expr, initial)
     elapsed = time.perf_counter() - start
     try:
         stats = opti.stats()
