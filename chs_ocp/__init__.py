@@ -9,15 +9,20 @@ The public API (DESIGN.md)::
     x0 = model.initial_state(speed=0.5)
     res = chs.simulate(model, x0, controls, t_final=60.0)
     res.save("results/run1"); chs.load_result("results/run1")
+    x, u = chs.trim(model, 0.5)                  # steady straight running
+    sys = chs.linearize(model, x, u)             # control.StateSpace with labels
 """
 
 from importlib.metadata import PackageNotFoundError, version
 
+from chs_ocp.clearance import clearance_function, exact_clearances
 from chs_ocp.errors import InputFileError
-from chs_ocp.mine import MineError, MineLayout
+from chs_ocp.linearize import linearize, path_error_model
+from chs_ocp.mine import MineError, MineLayout, path_entry_to_crosscut
 from chs_ocp.model import Model, ModelOptions, load_model
 from chs_ocp.model_file import ModelFileError, load_params, params_from_dict
 from chs_ocp.params import GRAVITY, ModelParams
+from chs_ocp.path import Path, place_train
 from chs_ocp.plots import plot_result
 from chs_ocp.results import Result, load_result, software_versions
 from chs_ocp.runs import run_simulation
@@ -25,6 +30,7 @@ from chs_ocp.scenario import Scenario, ScenarioError, load_scenario
 from chs_ocp.simulate import DEFAULT_DT, Method, SimOptions, simulate, time_grid
 from chs_ocp.steady import steady_state
 from chs_ocp.topview import animate_result, draw_train
+from chs_ocp.trim import Trim, TrimError, trim
 
 try:
     __version__ = version("chs-ocp")
@@ -42,22 +48,32 @@ __all__ = [
     "ModelFileError",
     "ModelOptions",
     "ModelParams",
+    "Path",
     "Result",
     "Scenario",
     "ScenarioError",
     "SimOptions",
+    "Trim",
+    "TrimError",
     "__version__",
     "animate_result",
+    "clearance_function",
     "draw_train",
+    "exact_clearances",
+    "linearize",
     "load_model",
     "load_params",
     "load_result",
     "load_scenario",
     "params_from_dict",
+    "path_entry_to_crosscut",
+    "path_error_model",
+    "place_train",
     "plot_result",
     "run_simulation",
     "simulate",
     "software_versions",
     "steady_state",
     "time_grid",
+    "trim",
 ]
