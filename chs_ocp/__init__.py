@@ -21,6 +21,8 @@ from chs_ocp.linearize import linearize, path_error_model
 from chs_ocp.mine import MineError, MineLayout, path_entry_to_crosscut
 from chs_ocp.model import Model, ModelOptions, load_model
 from chs_ocp.model_file import ModelFileError, load_params, params_from_dict
+from chs_ocp.ocp import OCP, Constraint, Guess, Objective, SolverOptions, TrackLimits
+from chs_ocp.ocp import solve as solve_ocp
 from chs_ocp.params import GRAVITY, ModelParams
 from chs_ocp.path import Path, place_train
 from chs_ocp.plots import plot_result
@@ -40,6 +42,9 @@ except PackageNotFoundError:  # running from a source tree without installation
 __all__ = [
     "DEFAULT_DT",
     "GRAVITY",
+    "OCP",
+    "Constraint",
+    "Guess",
     "InputFileError",
     "Method",
     "MineError",
@@ -48,11 +53,14 @@ __all__ = [
     "ModelFileError",
     "ModelOptions",
     "ModelParams",
+    "Objective",
     "Path",
     "Result",
     "Scenario",
     "ScenarioError",
     "SimOptions",
+    "SolverOptions",
+    "TrackLimits",
     "Trim",
     "TrimError",
     "__version__",
@@ -73,6 +81,7 @@ __all__ = [
     "run_simulation",
     "simulate",
     "software_versions",
+    "solve_ocp",
     "steady_state",
     "time_grid",
     "trim",

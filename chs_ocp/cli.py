@@ -12,7 +12,7 @@ Every run writes into ``results/<scenario name>/`` (or ``--out DIR``): ``result.
 ``summary.json`` (written first, atomically); simulations and optimizations also the PNG
 figures (with a ``[mine]``, its pillars under the top view) and ``animation.gif``;
 linearizations the linear models (``linear_*.mat``/``.json``) and ``key_bode.png``,
-``key_step.png``. ``optimize`` before ``chs_ocp.ocp_scenario`` exists is bad input (exit 2).
+``key_step.png``. ``optimize`` of a scenario without an ``[ocp]`` table is bad input (exit 2).
 ``--set key=value`` overrides a scenario value (``simulate.t_final=30``) or,
 with the prefix ``model.``, a model value (``model.terrain.mu_y=0.6``); the value is read as a
 TOML value (``0.6``, ``[1, 2]``, ``"text"``), and as a plain string if it is not one.

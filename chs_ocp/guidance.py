@@ -91,11 +91,13 @@ class PurePursuit:
             theta = x[6 * j + 2]
             dx, dy = float(px) - x[6 * j], float(py) - x[6 * j + 1]
             bearing = math.atan2(dy, dx) - theta
-            kappa = 2.0 * math.sin(bearing) / math.hypot(dx, dy)
+            kappa = 2.0 * math.sin(bearing) / max(math.hypot(dx, dy), 1e-6)
             speed = opts.speed + (opts.dolly_gain * (e_d[j - 1] - mid) if j > 0 else 0.0)
             half = 0.5 * m.tread * kappa
-            u += [speed * (1.0 + half), speed * (1.0 - half)]
-        return np.clip(np.array(u), -opts.max_track_speed, opts.max_track_speed)
+            tracks = np.array([speed * (1.0 + half), speed * (1.0 - half)])
+            peak = np.max(np.abs(tracks))  # scale both tracks: keeps the curvature
+            u.append(tracks * min(1.0, opts.max_track_speed / peak) if peak > 0 else tracks)
+        return np.concatenate(u)
 
     __call__ = step
 

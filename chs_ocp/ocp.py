@@ -33,6 +33,10 @@ from chs_ocp.model import Model
 from chs_ocp.results import Result
 from chs_ocp.transcription import MultipleShooting, Transcription
 
+#: Largest lateral offset of a pin in its dolly's frame, as a fraction of the pig length, at
+#: every node (the loop closure has no solution at 1).
+MAX_REACH = 0.99
+
 
 @dataclass(frozen=True)
 class TrackLimits:
@@ -163,7 +167,7 @@ class OCP:
     objective : Objective
         Objective weights and terms.
     path_constraints : tuple of Constraint
-        Imposed at every node (including the initial one if it is satisfied there).
+        Imposed at every node after the initial one (whose state is given).
     terminal : tuple of Constraint
         Imposed on the final state and track speeds.
     dolly_limits : bool
@@ -236,10 +240,15 @@ class Guess:
         return cls(t=np.asarray(result.t), x=np.asarray(result.x),
                    u=np.asarray(result.u)[: len(result.t)])
 
+    @property
+    def duration(self) -> float:
+        """Time span of the guess [s]."""
+        return float(self.t[-1] - self.t[0])
+
     def on_grid(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """States and track speeds interpolated at ``times`` (held beyond the ends)."""
-        scale = times * (self.t[-1] / times[-1]) if times[-1] > 0 else times
-        interp = [np.interp(scale, self.t, col) for col in np.column_stack([self.x, self.u]).T]
+        """States and track speeds at ``times`` from the guess's start (held beyond its end)."""
+        query = self.t[0] + np.asarray(times, dtype=float)
+        interp = [np.interp(query, self.t, col) for col in np.column_stack([self.x, self.u]).T]
         data = np.array(interp).T
         nx = self.x.shape[1]
         return data[:, :nx], data[:, nx:]
@@ -286,8 +295,12 @@ def solve(
     h = big_t / n
     x, vt = z[:nx, :], z[nx:, :]
 
-    t_guess = (sum(problem.time_bounds) / 2 if guess is None else guess.t[-1]) if free_time \
-        else problem.final_time
+    if not free_time:
+        t_guess = problem.final_time
+    elif guess is None or guess.duration <= 0:
+        t_guess = sum(problem.time_bounds) / 2
+    else:
+        t_guess = float(np.clip(guess.duration, *problem.time_bounds))
     grid = np.linspace(0.0, t_guess, n + 1)
     if guess is None:
         opti.set_initial(z, np.tile(np.r_[problem.x0, problem.u0], (n + 1, 1)).T)
@@ -314,7 +327,7 @@ def solve(
                 raise ValueError(f"objective term {term.name()}: data has {np.shape(data)[1:]}"
                                  f" columns, the transcription has {n} intervals")
             args.append(data)
-        effort = effort + ca.sum2(term.map(n)(*args))
+        effort = effort + ca.sum1(ca.sum2(term.map(n)(*args)))
     opti.minimize(cost + h * effort)
     plugin, solver_opts = options.plugin_options()
     opti.solver(options.solver, plugin, solver_opts)
@@ -327,7 +340,7 @@ def solve(
     except RuntimeError as exc:  # solver failure: report it with the last iterate
         value, success, error = opti.debug.value, False, str(exc).strip().splitlines()[-1]
         try:
-            value(big_t)
+            value(z[0, 0])
         except RuntimeError:  # the solver did not start (e.g. fatrop's structure detection)
             initial = opti.initial()
 
@@ -350,11 +363,12 @@ def _constraint_groups(problem: OCP, x, vt, acc) -> list[tuple[str, ca.MX, objec
         ("track speed", vt[:, 1:], -lim.speed, lim.speed),
         ("track acceleration", acc, -lim.acceleration, lim.acceleration),
     ]
-    if problem.dolly_limits and model.n_mbc + int(model.params.tail) > 1:
-        reach = model.functions().reach.map(n)
-        _, e_d = reach(x[:, 1:])
-        dolly = model.params.dolly
-        groups.append(("dolly travel", e_d, dolly.travel_min, dolly.travel_max))
+    if model.n_mbc + int(model.params.tail) > 1:
+        rho, e_d = model.functions().reach.map(n)(x[:, 1:])
+        groups.append(("pig reach", rho, -math.inf, MAX_REACH))
+        if problem.dolly_limits:
+            dolly = model.params.dolly
+            groups.append(("dolly travel", e_d, dolly.travel_min, dolly.travel_max))
     for con in problem.path_constraints:
         values = con.function.map(n)(x[:, 1:], vt[:, 1:])
         groups.append((con.name, values, _column(con.lower), _column(con.upper)))
@@ -374,6 +388,7 @@ def _violations(groups, value) -> dict[str, float]:
     out = {}
     for name, expr, lower, upper in groups:
         val = np.reshape(np.asarray(value(expr), dtype=float), expr.shape)
+        val = np.where(np.isfinite(val), val, np.inf)  # a diverged iterate violates everything
         lo = np.broadcast_to(np.asarray(lower, dtype=float), val.shape) if np.ndim(lower) \
             else lower
         hi = np.broadcast_to(np.asarray(upper, dtype=float), val.shape) if np.ndim(upper) \

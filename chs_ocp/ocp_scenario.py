@@ -65,6 +65,8 @@ class OcpSpec:
     values: Mapping[str, Any]
 
     def __getattr__(self, name: str) -> Any:
+        if name == "values":  # not yet set (copy, pickle): no recursion
+            raise AttributeError(name)
         try:
             return self.values[name]
         except KeyError:
@@ -102,7 +104,7 @@ def ocp_spec(scenario: Scenario) -> OcpSpec:
         if key in _CHOICES or (key == "s_exit" and value is None):
             continue
         numeric = isinstance(value, int | float) and not isinstance(value, bool)
-        if not numeric or not math.isfinite(value) or (value <= 0 and key != "margin"):
+        if not numeric or not math.isfinite(value) or value < 0 or (value == 0 and key != "margin"):
             raise scenario.error(f"ocp.{key}", f"must be a positive number, got {value!r}")
         if key in _INTEGERS and not isinstance(value, int):
             raise scenario.error(f"ocp.{key}", f"must be an integer, got {value!r}")
@@ -118,7 +120,7 @@ def build_problem(scenario: Scenario, model: Model, spec: OcpSpec) -> tuple[OCP,
     if path is None:
         raise scenario.error("path", f"problem = {spec.problem!r} needs a [path] table")
     x0 = scenario.initial.state(model, path)
-    u0 = np.repeat(x0[3::6], 2)
+    u0 = np.repeat(x0[3 : 6 * model.n_mbc : 6], 2)  # track speeds = body speeds (no slip)
     if spec.problem == "turn":
         if scenario.mine is None:
             raise scenario.error("mine", "problem = 'turn' needs a [mine] table")
@@ -133,6 +135,8 @@ def build_problem(scenario: Scenario, model: Model, spec: OcpSpec) -> tuple[OCP,
     follower = PurePursuit(model, path, PursuitOptions(speed=spec.speed,
                                                        max_track_speed=spec.track_speed_max))
     guess = simulate(model, x0, follower, horizon, dt=min(0.25, horizon / spec.intervals))
+    if not guess.success or guess.t[-1] < 0.5 * horizon:  # no usable warm start
+        return problem, None
     return problem, Guess.from_result(guess)
 
 
@@ -160,7 +164,8 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     scenario : Scenario
         With ``run = "ocp"`` (or used by ``chs-ocp optimize``) and an ``[ocp]`` table.
     out_dir : str or os.PathLike, optional
-        Not written here (the caller saves, plots and animates the result).
+        Where the caller writes the result (``runs.run_scenario`` saves, plots and animates
+        it); accepted for the runner protocol, nothing is written here.
     progress : callable, optional
         ``progress(text)`` is told the stages (warm start, solve).
 
@@ -176,7 +181,10 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     model = scenario.load_model()
     say = progress or (lambda *args, **kwargs: None)
     say(f"ocp: building {spec.problem} (warm start by pure pursuit)")
-    problem, guess = build_problem(scenario, model, spec)
+    try:
+        problem, guess = build_problem(scenario, model, spec)
+    except ValueError as exc:  # e.g. an initial state beyond the track limits
+        raise scenario.error("initial", str(exc)) from exc
     say(f"ocp: solving with {spec.solver}, {spec.transcription}, {spec.intervals} intervals")
     result = solve(problem, spec.transcription_method(),
                    SolverOptions(solver=spec.solver, max_iter=spec.max_iter), guess)
