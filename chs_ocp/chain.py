@@ -167,14 +167,15 @@ def pin_loads(params: ModelParams, j: int, e_d=None) -> list:
     """Vertical pin loads ``(F_z, x)`` on MBC ``j`` (0-based), for :func:`terrain.pressure`.
 
     Half a pig at the rear pin (if pig ``j+1`` exists, the tail pig included), and the dolly
-    plus half a pig at the dolly position ``e_d`` (MBC 2..N; ``e_d`` float or SX) [N, m].
+    plus half a pig at the dolly position ``e_d`` (MBC 2..N; ``e_d`` float or SX; None leaves
+    the dolly load out) [N, m].
     """
     m = params.mbcs[j]
     half_pig = 0.5 * params.pig.mass * GRAVITY
     loads = []
     if j < params.n_mbc - 1 + int(params.tail):
         loads.append((-half_pig, -m.rear_pin_offset))
-    if j > 0:
+    if j > 0 and e_d is not None:
         loads.append((-(params.dolly.mass * GRAVITY + half_pig), e_d))
     return loads
 

@@ -218,7 +218,7 @@ def check_lift_off(params: ModelParams) -> None:
     source = params.source or "<params>"
     for j, m in enumerate(params.mbcs):
         weight = m.mass * GRAVITY
-        rear = [load for load in pin_loads(params, j) if load[1] is not None]
+        rear = pin_loads(params, j)  # without the dolly
         cases = [("mbc.cg_offset_x" if abs(m.cg_offset_x) / m.track_length
                   >= abs(m.cg_offset_y) / m.tread else "mbc.cg_offset_y", [], "the CG offset"),
                  ("pig.mass", rear, "the rear pin load")]
