@@ -56,6 +56,7 @@ from chs_ocp.path import Path
 
 __all__ = [
     "DEFAULT_SMOOTHING",
+    "body_outlines",
     "clearance_function",
     "clearance_names",
     "exact_clearance_function",
@@ -168,6 +169,26 @@ def _bodies(params: ModelParams, rail: tuple[float, float, float], x: ca.SX) -> 
         bodies.append(_rectangle((geo["pig"][0], geo["pig"][1]), (axis[0], axis[1]),
                                  pig.length / 2, pig.width / 2))
     return bodies
+
+
+def body_outlines(params: ModelParams, rail: tuple[float, float, float], x) -> list[list]:
+    """Corners of every body (MBC footprints, then pig bars), counter-clockwise.
+
+    Parameters
+    ----------
+    params : ModelParams
+        The train.
+    rail : tuple of float
+        Pose of the belt-tailpiece rail (``Model.options.tail_rail``).
+    x : casadi.SX, shape (6N,)
+        State (only the poses matter).
+
+    Returns
+    -------
+    list of list of tuple
+        Per body, in the order of :func:`clearance_names`, four ``(x, y)`` SX pairs [m].
+    """
+    return [body.vertices for body in _bodies(params, rail, x)]
 
 
 @functools.lru_cache(maxsize=32)
