@@ -5,14 +5,17 @@
     chs-ocp simulate FILE [--out DIR] [--set key=value ...] [--method M] [--quiet]
     chs-ocp optimize FILE [same options]  # trajectory optimization ([ocp], chs_ocp.ocp_scenario)
     chs-ocp linearize FILE [same options] # trim + linear models ([linearize])
+    chs-ocp mpc FILE [same options]       # closed-loop NMPC ([mpc], chs_ocp.mpc_scenario)
     chs-ocp run FILE [same options]       # does what the scenario's `run` says
     chs-ocp show DIR [--animate]          # summary table of a saved run, re-plot into DIR
 
 Every run writes into ``results/<scenario name>/`` (or ``--out DIR``): ``result.npz`` and
-``summary.json`` (written first, atomically); simulations and optimizations also the PNG
+``summary.json`` (written first, atomically); simulations, optimizations and NMPC runs the PNG
 figures (with a ``[mine]``, its pillars under the top view) and ``animation.gif``;
 linearizations the linear models (``linear_*.mat``/``.json``) and ``key_bode.png``,
-``key_step.png``. ``optimize`` of a scenario without an ``[ocp]`` table is bad input (exit 2).
+``key_step.png``. ``optimize`` of a scenario without an ``[ocp]`` table, or ``mpc`` without
+``[mpc]``, is bad input (exit 2). For ``mpc``, ``--set model.*`` keys change the plant only:
+the controller keeps the model file's values (a plant-model mismatch).
 ``--set key=value`` overrides a scenario value (``simulate.t_final=30``) or,
 with the prefix ``model.``, a model value (``model.terrain.mu_y=0.6``); the value is read as a
 TOML value (``0.6``, ``[1, 2]``, ``"text"``), and as a plain string if it is not one.
@@ -103,14 +106,14 @@ class _Progress:
         self.last = -float("inf")
         self.open_line = False
 
-    def __call__(self, step: int, t: float, t_final: float) -> None:
+    def __call__(self, step: int, t: float, t_final: float, detail: str = "") -> None:
         now = time.perf_counter()
         done = t >= t_final
         if not done and now - self.last < (0.2 if self.tty else 5.0):
             return
         self.last = now
         line = (f"step {step:6d}  t = {t:8.2f} / {t_final:.2f} s  "
-                f"wall {now - self.start:7.1f} s")
+                f"wall {now - self.start:7.1f} s" + (f"  {detail}" if detail else ""))
         end = "\n" if done or not self.tty else ""
         self.stream.write(f"\r{line}{end}" if self.tty else f"{line}{end}")
         self.stream.flush()
@@ -130,7 +133,7 @@ def _note(args: argparse.Namespace, text: str) -> None:
 
 
 _KIND_OF_COMMAND = {"simulate": RunKind.SIMULATE, "linearize": RunKind.LINEARIZE,
-                    "optimize": RunKind.OCP}
+                    "optimize": RunKind.OCP, "mpc": RunKind.MPC}
 _DOING = {RunKind.SIMULATE: "simulating", RunKind.LINEARIZE: "linearizing",
           RunKind.OCP: "optimizing", RunKind.MPC: "running NMPC"}
 
@@ -142,9 +145,6 @@ def _run(args: argparse.Namespace) -> int:
         sets["simulate.method"] = args.method
     scenario = load_scenario(args.file, sets)
     kind = _KIND_OF_COMMAND.get(args.command, scenario.run)
-    if kind is RunKind.MPC:
-        raise UsageError(f"{args.file}: run = {kind.value!r} is not implemented yet "
-                         f"(available: 'simulate', 'linearize', 'ocp')")
     if kind is RunKind.SIMULATE and scenario.simulate is None:
         raise scenario.error("simulate", "missing table (needed to simulate)")
     if kind is RunKind.LINEARIZE and scenario.linearize is None:
@@ -154,7 +154,8 @@ def _run(args: argparse.Namespace) -> int:
     _note(args, f"{_DOING[kind]} {scenario.name} ({model.params.name}) -> {out}")
     progress: Any = None
     if not args.quiet:
-        progress = _Progress(sys.stderr) if kind is RunKind.SIMULATE else _StatusLine(sys.stderr)
+        progress = (_Progress(sys.stderr) if kind in (RunKind.SIMULATE, RunKind.MPC)
+                    else _StatusLine(sys.stderr))
     try:
         result = run_scenario(scenario, out, kind, model=model, progress=progress,
                               note=lambda text: _note(args, text))
@@ -285,6 +286,7 @@ def _parser() -> argparse.ArgumentParser:
     for name, text in (("simulate", "simulate a scenario open loop"),
                        ("optimize", "solve the scenario's trajectory optimization ([ocp])"),
                        ("linearize", "trim and linearize the scenario's model ([linearize])"),
+                       ("mpc", "run the scenario's closed-loop NMPC ([mpc])"),
                        ("run", "do what the scenario's `run` key says")):
         cmd = commands.add_parser(name, help=text, description=text)
         cmd.add_argument("file", help="scenario file, e.g. problems/open_loop_turn.toml")

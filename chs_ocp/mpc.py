@@ -56,9 +56,9 @@ from chs_ocp.path import Path
 from chs_ocp.pathfollow import PathTracker
 
 __all__ = [
+    "NMPC",
     "MPCOptions",
     "MPCStructure",
-    "NMPC",
     "StepRecord",
     "separating_planes",
 ]
@@ -424,6 +424,11 @@ class NMPC:
 
     def __call__(self, t: float, x) -> np.ndarray:
         return self.step(t, x)
+
+    @property
+    def stop_progress(self) -> np.ndarray | None:
+        """Progress at which each MBC stops (N,) [m] (set by the first step by default)."""
+        return self._stop_at
 
     # ------------------------------------------------------------------ the reference
     def _reference(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -37,8 +37,8 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from chs_ocp.mpc_model import KinematicParams, geometry_function, kinematic_step
 from chs_ocp.model import Model
+from chs_ocp.mpc_model import KinematicParams, geometry_function, kinematic_step
 
 __all__ = ["MPCWeights", "NlpLayout", "Packer", "build_nlp", "relevant_links"]
 

@@ -54,7 +54,7 @@ class _Panel:
     """One axes: curves over an index range, a scale, a y label with unit, reference lines.
 
     ``over`` is ``"mbc"`` (i = 1..N), ``"dolly"`` (k = 2..n_pig + 1, the tail dolly N + 1
-    included) or ``"pig"`` (i = 1..n_pig);
+    included), ``"pig"`` (i = 1..n_pig) or ``"first"`` (i = 1: one curve for the whole train);
     ``limits(params)`` gives dashed horizontal lines ``(value, label)`` in plotted units.
     """
 
@@ -113,6 +113,23 @@ _FIGURES: dict[str, tuple[int, str, tuple[_Panel, ...]]] = {
         _Panel("moment $T$ [kN m]", (_Curve("T_{i}", "dolly on MBC {i}"),),
                over="dolly", scale=_KILO),
     )),
+    "tracking.png": (0, "Path following", (
+        _Panel("lateral offset $e_y$ [m]", (_Curve("ey_{i}", "MBC {i}"),)),
+        _Panel("heading error [deg]", (_Curve("epsi_{i}", "MBC {i}"),), scale=_DEG),
+    )),
+    "clearances.png": (0, "Clearance to the pillars (exact; negative: touching)", (
+        _Panel("MBC footprint [m]", (_Curve("clearance_mbc_{i}", "MBC {i}"),),
+               limits=lambda params: ((0.0, "contact"),)),
+        _Panel("pig bar [m]", (_Curve("clearance_pig_{i}", "pig {i}"),), over="pig",
+               limits=lambda params: ((0.0, "contact"),)),
+    )),
+    "controller.png": (0, "NMPC solver (one point per control period)", (
+        _Panel("solve time [ms]", (_Curve("mpc_solve_time_s", "all agents"),),
+               over="first", scale=1e3),
+        _Panel("iterations [-]", (_Curve("mpc_iterations", "all agents"),), over="first"),
+        _Panel("largest slack [m]", (_Curve("mpc_max_slack_m", "all agents"),),
+               over="first"),
+    )),
     "pin_forces.png": (1, "Pin forces (global frame; pig i joins MBC i and MBC i+1)", (
         _Panel("pig on MBC $F_{PM,x}$ [kN]", (_Curve("F_PM_x_{i}", "pig {i}"),), over="pig",
                scale=_KILO),
@@ -129,7 +146,14 @@ _FIGURES: dict[str, tuple[int, str, tuple[_Panel, ...]]] = {
 def _indices(over: str, params: ModelParams) -> range:
     """MBCs 1..N, dollies 2..n_pig + 1 (the tail dolly N + 1 included), pigs 1..n_pig."""
     return {"mbc": range(1, params.n_mbc + 1), "dolly": range(2, params.n_pig + 2),
-            "pig": range(1, params.n_pig + 1)}[over]
+            "pig": range(1, params.n_pig + 1), "first": range(1, 2)}[over]
+
+
+def _has_data(result: Result, params: ModelParams, panels: Sequence[_Panel]) -> bool:
+    """Whether any curve of the figure is in the result (optional figures are skipped)."""
+    return any(_series(result, curve.name.format(i=i)) is not None
+               for panel in panels for i in _indices(panel.over, params)
+               for curve in panel.curves)
 
 
 def _series(result: Result, name: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -189,7 +213,10 @@ def plot_result(result: Result, model: Model, out_dir: str | os.PathLike,
     -------
     list of Path
         ``path.png``, ``speeds.png``, ``slips.png``, ``forces.png`` and with pigs (N >= 2 or
-        ``tail``) ``dollies.png``, ``normal_forces.png``, ``pin_forces.png``.
+        ``tail``) ``dollies.png``, ``normal_forces.png``, ``pin_forces.png``; when the result
+        has the outputs, ``tracking.png`` (``ey_i``, ``epsi_i``), ``clearances.png``
+        (``clearance_mbc_i``, ``clearance_pig_i``) and ``controller.png``
+        (``mpc_solve_time_s``, ``mpc_iterations``, ``mpc_max_slack_m``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -197,7 +224,7 @@ def plot_result(result: Result, model: Model, out_dir: str | os.PathLike,
     with mpl.rc_context(STYLE):
         written = [save_png(path_figure(result, model, background), out / "path.png")]
         for name, (min_pig, what, panels) in _FIGURES.items():
-            if params.n_pig >= min_pig:
+            if params.n_pig >= min_pig and _has_data(result, params, panels):
                 fig = _time_figure(result, params, figure_title(result, params, what), panels)
                 written.append(save_png(fig, out / name))
     return written

@@ -309,6 +309,14 @@ def run_optimization(scenario: Scenario, out_dir: str | os.PathLike,
     return run_ocp(scenario, out_dir, progress=progress)
 
 
+def run_closed_loop_mpc(scenario: Scenario, out_dir: str | os.PathLike,
+                        progress: Callable[..., None] | None = None) -> Result:
+    """Run the scenario's closed-loop NMPC (``chs_ocp.mpc_scenario.run_mpc``)."""
+    from chs_ocp.mpc_scenario import run_mpc  # mpc_scenario imports this module
+
+    return run_mpc(scenario, out_dir, progress=progress)
+
+
 def run_scenario(scenario: Scenario, out_dir: str | os.PathLike, kind: RunKind | None = None,
                  model: Model | None = None, progress: Callable[..., None] | None = None,
                  note: Callable[[str], None] | None = None) -> Result:
@@ -341,16 +349,13 @@ def run_scenario(scenario: Scenario, out_dir: str | os.PathLike, kind: RunKind |
     ------
     ScenarioError
         Missing tables for the kind of run, a placement that does not fit the model.
-    NotImplementedError
-        ``run = "mpc"`` (not available yet).
     """
     kind = scenario.run if kind is None else RunKind(kind)
     if kind is RunKind.LINEARIZE:
         return run_linearization(scenario, out_dir, model)
-    if kind is RunKind.MPC:
-        raise NotImplementedError("run = 'mpc' is not implemented yet")
-    if kind is RunKind.OCP:
-        result = run_optimization(scenario, out_dir, progress)
+    if kind in (RunKind.OCP, RunKind.MPC):
+        result = (run_optimization if kind is RunKind.OCP else run_closed_loop_mpc)(
+            scenario, out_dir, progress)
         model = scenario.load_model() if model is None else model
         result.metadata.setdefault("scenario", scenario.to_dict())
         result.metadata.setdefault("model_options", _options(model))

@@ -36,8 +36,9 @@ either ``entry, crosscut[, side, approach, exit, radius, transition_length]`` (n
 ``[[path.segments]]`` (``kind = "straight"``: ``length``; ``kind = "turn"``: ``angle_deg,
 radius, transition_length``); ``[initial] s_head`` (instead of ``x, y, theta_deg, e_d``: the
 train laid along the path by :func:`chs_ocp.path.place_train`); ``[linearize]`` (``speed``,
-``radius`` a number or ``"inf"``, ``dt``; required when ``run = "linearize"``); ``[ocp]``, kept
-as a raw table (:attr:`Scenario.ocp`) for ``chs_ocp.ocp_scenario``.
+``radius`` a number or ``"inf"``, ``dt``; required when ``run = "linearize"``); ``[ocp]`` and
+``[mpc]`` (required when ``run = "mpc"``), kept as raw tables (:attr:`Scenario.ocp`,
+:attr:`Scenario.mpc`) for ``chs_ocp.ocp_scenario`` and ``chs_ocp.mpc_scenario``.
 
 The schedule is linear in time between knots and constant after the last knot. The simulator
 holds the input constant on every interval ``[t_k, t_{k+1})``; :meth:`Scenario.controls_array`
@@ -255,6 +256,11 @@ class Scenario:
         Options of ``run = "linearize"``.
     ocp : mapping or None
         The raw ``[ocp]`` table (validated by ``chs_ocp.ocp_scenario``).
+    mpc : mapping or None
+        The raw ``[mpc]`` table (validated by ``chs_ocp.mpc_scenario``).
+    file_model_overrides : dict of str to object
+        The ``[model_overrides]`` of the file alone, without the ``model.`` ``--set`` keys:
+        the NMPC's own (nominal) model, while the plant takes :attr:`model_overrides`.
     """
 
     name: str
@@ -272,6 +278,8 @@ class Scenario:
     path_table: dict[str, Any] | None = None
     linearize: LinearizeSpec | None = None
     ocp: Mapping[str, Any] | None = None
+    mpc: Mapping[str, Any] | None = None
+    file_model_overrides: dict[str, object] = field(default_factory=dict)
 
     def error(self, key: str, detail: str) -> ScenarioError:
         """A :class:`ScenarioError` naming this scenario's file (or ``--set``) and ``key``."""
@@ -288,6 +296,10 @@ class Scenario:
             Missing model file or terrain preset.
         """
         return load_model(self.model_file, overrides=self.model_overrides)
+
+    def load_nominal_model(self) -> Model:
+        """The model file with the file's ``[model_overrides]`` only (no ``--set model.*``)."""
+        return load_model(self.model_file, overrides=self.file_model_overrides)
 
     def controls_array(self, dt: float, t_final: float, nu: int) -> np.ndarray:
         """The schedule sampled at the midpoints of the simulator's intervals.
@@ -366,6 +378,7 @@ class Scenario:
                 "dt": self.linearize.dt,
             },
             "ocp": None if self.ocp is None else dict(self.ocp),
+            "mpc": None if self.mpc is None else dict(self.mpc),
         }
 
 
@@ -374,7 +387,7 @@ class Scenario:
 # --------------------------------------------------------------------------------------------
 
 _TOP_KEYS = ("name", "description", "model", "run", "model_overrides", "initial", "simulate",
-             "controls", "mine", "path", "linearize", "ocp")
+             "controls", "mine", "path", "linearize", "ocp", "mpc")
 _INITIAL_KEYS = ("x", "y", "theta_deg", "speed", "e_d", "s_head")
 _PATH_ENTRY_KEYS = ("entry", "crosscut", "side", "approach", "exit", "radius",
                     "transition_length")
@@ -558,8 +571,9 @@ def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = N
     if not model_file.is_file():
         raise reader.error("model", f"model file not found: {model_file}")
     run = reader.value(top, "", "run", reader.choice, enum=RunKind)
-    overrides = _flatten(reader.value(top, "", "model_overrides", reader.table, default={}))
-    overrides.update(model_sets)
+    file_overrides = _flatten(reader.value(top, "", "model_overrides", reader.table,
+                                           default={}))
+    overrides = {**file_overrides, **model_sets}
 
     mine = None
     if "mine" in top:
@@ -594,9 +608,10 @@ def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = N
         raise reader.error("linearize", "missing key (required when run = 'linearize')")
     if "linearize" in top:
         linearize = _read_linearize(reader, top["linearize"])
-    ocp = None
-    if "ocp" in top:
-        ocp = reader.table(top["ocp"], "ocp")
+    ocp = None if "ocp" not in top else reader.table(top["ocp"], "ocp")
+    mpc = None if "mpc" not in top else reader.table(top["mpc"], "mpc")
+    if run is RunKind.MPC and mpc is None:
+        raise reader.error("mpc", "missing key (required when run = 'mpc')")
 
     simulate_spec = None
     controls: tuple[ControlKnot, ...] = ()
@@ -633,6 +648,8 @@ def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = N
         path_table=path_table,
         linearize=linearize,
         ocp=ocp,
+        mpc=mpc,
+        file_model_overrides=file_overrides,
     )
 
 
