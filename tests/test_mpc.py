@@ -1,0 +1,288 @@
+"""NMPC: prediction kinematics, separating lines, closed loops, fallback, scenario files."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from chs_ocp.cli import main
+from chs_ocp.clearance import exact_clearances
+from chs_ocp.closedloop import NoiseSpec, run_nmpc
+from chs_ocp.mine import MineLayout, path_entry_to_crosscut
+from chs_ocp.model import load_model
+from chs_ocp.mpc import NMPC, MPCOptions, separating_planes
+from chs_ocp.mpc_model import (
+    KinematicParams,
+    geometry_function,
+    identify_kinematics,
+    kinematic_step,
+)
+from chs_ocp.mpc_nlp import MPCWeights
+from chs_ocp.path import Path as MinePath
+from chs_ocp.path import Straight, place_train
+from chs_ocp.pathfollow import offset_state
+from chs_ocp.results import load_result
+from chs_ocp.runs import run_scenario
+from chs_ocp.scenario import ScenarioError, load_scenario
+from chs_ocp.trim import trim
+
+ROOT = Path(__file__).resolve().parents[1]
+ONE = load_model(ROOT / "models" / "mbc_coal_dust.toml")
+CHAIN = load_model(ROOT / "models" / "chs_3mbc.toml")
+MAIN_JOB = ROOT / "problems" / "crosscut_turn.toml"
+STRAIGHT = MinePath.from_segments((0.0, 0.0, 0.0), [Straight(120.0)])
+
+
+# ------------------------------------------------------------------------- prediction model
+def test_identified_kinematics_reproduce_the_steady_turn():
+    """The ICR coefficients identified at (0.5 m/s, R = 8 m) give back the trim's track
+    speeds; the tracks slip as skid-steer theory says (chi > 1: effective tread wider than
+    B; alpha < 1: forward slip), and at another radius (R = 12 m) the identified kinematics
+    predict the full model's steady track speeds four times better than the no-slip
+    kinematics."""
+    kin = identify_kinematics(CHAIN, 0.5, 8.0)
+    x, u = trim(CHAIN, 0.5, 8.0)
+    speed = np.asarray(x).reshape(3, 6)[:, 3]
+    kappa = np.asarray(x).reshape(3, 6)[:, 5] / speed
+    np.testing.assert_allclose(kin.track_speeds(speed, kappa), u, rtol=1e-9)
+    assert min(kin.chi) > 1.0 and max(kin.alpha) < 1.0
+    x12, u12 = trim(CHAIN, 0.5, 12.0)
+    v12 = np.asarray(x12).reshape(3, 6)[:, 3]
+    k12 = np.asarray(x12).reshape(3, 6)[:, 5] / v12
+    identified = np.max(np.abs(kin.track_speeds(v12, k12) - u12))
+    ideal = np.max(np.abs(KinematicParams.ideal(CHAIN).track_speeds(v12, k12) - u12))
+    assert identified < 0.3 * ideal
+
+
+def test_kinematic_step_is_the_exact_arc():
+    """Constant track speeds move an MBC on a circular arc; one RK4 step of 0.2 s matches
+    the closed form ``X1 = X0 + (vx (sin th1 - sin th0) + vy (cos th1 - cos th0)) / omega``."""
+    kin = identify_kinematics(ONE, 0.5, 10.0)
+    q0, u = np.array([1.0, -2.0, 0.3]), np.array([0.62, 0.41])
+    q1 = np.asarray(kinematic_step(kin, 0.2)(q0, u)).ravel()
+    vx = kin.alpha[0] * u.mean()
+    omega = (u[0] - u[1]) / (kin.chi[0] * kin.tread[0])
+    vy = kin.icr_offset[0] * omega
+    th1 = q0[2] + 0.2 * omega
+    exact = [q0[0] + (vx * (math.sin(th1) - math.sin(q0[2]))
+                      + vy * (math.cos(th1) - math.cos(q0[2]))) / omega,
+             q0[1] + (-vx * (math.cos(th1) - math.cos(q0[2]))
+                      + vy * (math.sin(th1) - math.sin(q0[2]))) / omega, th1]
+    np.testing.assert_allclose(q1, exact, atol=1e-8)
+
+
+def test_geometry_matches_the_model_outputs():
+    """Dolly positions of the prediction geometry equal the model's ``e_D`` outputs."""
+    path = path_entry_to_crosscut(MineLayout(entry_width=10.0, crosscut_width=10.0), 1, 2,
+                                  radius=8.0)
+    x = place_train(CHAIN, path, 55.0, 0.5)
+    e_d, _ = geometry_function(CHAIN)(x.reshape(3, 6)[:, :3].ravel())
+    out = CHAIN.outputs()(x=x, u=np.zeros(6))
+    np.testing.assert_allclose(np.asarray(e_d).ravel(),
+                               [float(out["e_D_2"]), float(out["e_D_3"])], atol=1e-10)
+
+
+def test_separating_planes_bound_the_exact_clearance():
+    """The SAT gap of the separating line is a lower bound of the exact clearance, equal to
+    it for a footprint parallel to a rib, negative when penetrating; every corner lies at
+    least that gap beyond the line."""
+    layout = MineLayout()
+    obstacles = layout.obstacles()
+    geometry = geometry_function(ONE)
+    poses = [(0.0, 1.2, 0.0), (0.0, 0.5, 0.3), (12.0, 2.5, 0.1), (0.0, 2.0, 0.0)]
+    for pose in poses:
+        corners = np.asarray(geometry(np.array(pose))[1]).reshape(1, 1, 4, 2)
+        planes, gaps = separating_planes(corners, obstacles, 2)
+        exact = exact_clearances(ONE, layout, np.r_[pose, 0.0, 0.0, 0.0])["min_clearance"]
+        assert gaps[0, 0] <= exact + 1e-9
+        n, h = planes[0, 0, 0, :2], planes[0, 0, 0, 2]
+        assert np.min(corners[0, 0] @ n) - h >= gaps[0, 0] - 1e-9
+        if pose[2] == 0.0:
+            assert gaps[0, 0] == pytest.approx(exact, abs=1e-9)
+    corners = np.asarray(geometry(np.array([0.0, 2.0, 0.0]))[1]).reshape(1, 1, 4, 2)
+    assert separating_planes(corners, obstacles, 1)[1][0, 0] < 0.0  # rib at y = 3
+
+
+def test_options_are_validated():
+    with pytest.raises(ValueError, match="MPCOptions.period"):
+        MPCOptions(period=0.0)
+    with pytest.raises(ValueError, match="MPCOptions.structure"):
+        MPCOptions(structure="hierarchical")
+    with pytest.raises(ValueError, match="MPCOptions.horizon"):
+        MPCOptions(horizon=2.5)
+    with pytest.raises(ValueError, match="MPCWeights.lateral"):
+        MPCWeights(lateral=-1.0)
+
+
+# ------------------------------------------------------------------------- closed loops
+def _straight_run(options: MPCOptions, t_final: float = 24.0):
+    controller = NMPC(CHAIN, STRAIGHT, None, options)
+    x0 = offset_state(CHAIN, STRAIGHT, place_train(CHAIN, STRAIGHT, 45.0, 0.5), 0.3)
+    return run_nmpc(CHAIN, controller, x0, t_final), controller
+
+
+@pytest.mark.parametrize("options", [
+    MPCOptions(),
+    MPCOptions(structure="decentralized"),
+    MPCOptions(rti=True),
+], ids=["centralized", "decentralized", "rti"])
+def test_straight_tracking_converges_from_an_offset(options):
+    """From 0.3 m left of a straight path at 0.5 m/s, every MBC is brought back to it: the
+    final offsets are below 3 cm and the train moves at the reference speed, with no
+    fallback and the dollies within their travel."""
+    res, controller = _straight_run(options)
+    m = res.metrics
+    assert max(abs(v) for v in m["final_lateral_offset_m"]) < 0.03
+    assert m["fallbacks"] == 0 and m["min_dolly_margin_m"] > 0.0
+    vx = np.column_stack([res.state(f"vx_{i}") for i in (1, 2, 3)])
+    assert np.allclose(vx[-10:], 0.5, atol=0.03)
+    assert len(controller.log) == res.t.size - 1
+
+
+def test_turn_of_one_mbc_stays_clear():
+    """Short turn (default suite): one MBC through a 90 deg turn into a 6 m crosscut of the
+    default panel on a 6 m radius (laid on that path the footprint clears the ribs by only
+    0.2 m) clears the pillars (exact clearance) and ends on the crosscut heading."""
+    layout = MineLayout()
+    path = path_entry_to_crosscut(layout, 1, 2, radius=6.0, exit=20.0)
+    controller = NMPC(ONE, path, layout, MPCOptions(design_radius=6.0))
+    res = run_nmpc(ONE, controller, place_train(ONE, path, 30.0, 0.5), 90.0, layout)
+    m = res.metrics
+    assert m["min_clearance_m"] > 0.0 and m["fallbacks"] == 0
+    assert m["route_completed"] and res.success
+    assert math.degrees(res.state("theta_1")[-1]) == pytest.approx(90.0, abs=2.0)
+
+
+@pytest.mark.slow
+def test_main_job_turn_is_clear_and_complete(tmp_path):
+    """The full main job: the 3-MBC train through the 90 deg turn, every body clear of the
+    pillars, every dolly within its travel, the route completed, no fallback."""
+    res = run_scenario(load_scenario(MAIN_JOB, {"mpc.compile": "none"}), tmp_path)
+    m = res.metrics
+    assert res.success and m["route_completed"] and m["fallbacks"] == 0
+    assert m["min_clearance_m"] > 0.0 and m["min_dolly_margin_m"] > 0.0
+
+
+# ------------------------------------------------------------------------- fallback
+class _Failing:
+    """A solver that throws (what a crashed solve looks like to the controller)."""
+
+    def __call__(self, *args, **kwargs):
+        raise RuntimeError("forced failure")
+
+    def stats(self):
+        return {}
+
+
+def test_fallback_uses_the_shifted_plan_then_stops():
+    """After a good step the solver fails for good: the controller applies the rest of its
+    last plan, then ramps every track to rest at the acceleration limit, counting every
+    fallback; it never raises."""
+    options = MPCOptions(horizon=5)
+    controller = NMPC(CHAIN, STRAIGHT, None, options)
+    x = place_train(CHAIN, STRAIGHT, 45.0, 0.5)
+    controller.step(0.0, x)
+    plan = controller._plan_u.copy()
+    for agent in controller._agents:
+        agent.layout = agent.layout._replace(solver=_Failing())
+    applied = [controller.step(0.2 * (k + 1), x) for k in range(12)]
+    kinds = [r.fallback for r in controller.log[1:]]
+    assert kinds == ["shifted_plan"] * 4 + ["stop"] * 8
+    np.testing.assert_allclose(applied[:4], plan[1:5])
+    rate = options.track_accel_max * options.period
+    speeds = np.max(np.abs(applied[3:]), axis=1)
+    assert np.all(np.diff(speeds) >= -rate - 1e-12) and speeds[-1] == 0.0
+    assert controller.fallbacks == 12
+    assert controller.log[-1].status.startswith("error: forced failure")
+
+
+def test_closed_loop_with_a_failing_solver_stops_the_train():
+    """With the solver failing at every period the run completes (no crash), reports every
+    period as a fallback and brings the train to rest."""
+    controller = NMPC(CHAIN, STRAIGHT, None, MPCOptions(horizon=5))
+    for agent in controller._agents:
+        agent.layout = agent.layout._replace(solver=_Failing())
+    x0 = place_train(CHAIN, STRAIGHT, 45.0, 0.5)
+    res = run_nmpc(CHAIN, controller, x0, 6.0)
+    assert res.metrics["fallbacks"] == res.t.size - 1
+    assert res.metrics["fallback_kinds"]["stop"] == res.t.size - 1
+    assert np.max(np.abs(res.x[-1, 3::6])) < 0.02
+    assert not res.success
+
+
+# ------------------------------------------------------------------------- scenario files
+def test_noise_is_reproducible():
+    """Same seed, same measurement noise; another seed, another sequence."""
+    def first_input(seed: int) -> np.ndarray:
+        noise = NoiseSpec(position=0.05, heading_deg=1.0, seed=seed)
+        controller = NMPC(CHAIN, STRAIGHT, None, MPCOptions(horizon=5))
+        res = run_nmpc(CHAIN, controller, place_train(CHAIN, STRAIGHT, 45.0, 0.5), 0.4,
+                       noise=noise)
+        return res.u[0]
+
+    np.testing.assert_array_equal(first_input(3), first_input(3))
+    assert not np.allclose(first_input(3), first_input(4))
+
+
+def test_main_job_short_run_round_trips(tmp_path):
+    """A 3 s run of the main job writes every file; the result loads back equal and its
+    summary has the metrics the issue lists."""
+    sets = {"mpc.t_final": 3.0, "mpc.compile": "none"}
+    res = run_scenario(load_scenario(MAIN_JOB, sets), tmp_path)
+    back = load_result(tmp_path)
+    np.testing.assert_array_equal(back.x, res.x)
+    np.testing.assert_array_equal(back.outputs["mpc_solve_time_s"],
+                                  res.outputs["mpc_solve_time_s"])
+    m = back.metrics
+    for key in ("control_period_s", "min_clearance_m", "max_lateral_offset_m",
+                "rms_lateral_offset_m", "min_dolly_margin_m", "fallbacks"):
+        assert key in m
+    assert len(m["max_lateral_offset_m"]) == 3
+    assert set(m["solve_time_s"]) >= {"median", "p95", "max"}
+    assert back.metadata["mine"]["pillars"] and back.metadata["model_file"].endswith(
+        "chs_3mbc.toml")
+    assert not back.success and "route" in back.message  # 3 s do not finish the route
+    for name in ("path.png", "tracking.png", "clearances.png", "controller.png",
+                 "animation.gif"):
+        assert (tmp_path / name).is_file()
+
+
+def test_set_model_keys_change_the_plant_only():
+    """``--set model.*`` is a plant-model mismatch: the controller keeps the file's value."""
+    scenario = load_scenario(MAIN_JOB, {"model.terrain.mu_y": 0.35})
+    assert scenario.load_model().params.terrain.mu_y == 0.35
+    assert scenario.load_nominal_model().params.terrain.mu_y == CHAIN.params.terrain.mu_y
+
+
+@pytest.mark.parametrize(("key", "value", "match"), [
+    ("mpc.horizn", 10, "mpc.horizn.*unknown key"),
+    ("mpc.horizon", 2.5, "mpc.horizon.*integer"),
+    ("mpc.period", -0.2, "mpc.period"),
+    ("mpc.structure", "hierarchical", "mpc.structure"),
+    ("mpc.weights", {"lateral": "big"}, "mpc.weights.lateral.*number"),
+    ("mpc.noise", {"position": -1.0}, "mpc.noise.position"),
+    ("mpc.rti", 1, "mpc.rti.*true or false"),
+])
+def test_bad_mpc_tables_name_the_key(key, value, match):
+    from chs_ocp.mpc_scenario import mpc_spec
+
+    with pytest.raises(ScenarioError, match=match):
+        mpc_spec(load_scenario(MAIN_JOB, {key: value}))
+
+
+def test_cli_reports_bad_input_with_exit_code_2(capsys, tmp_path):
+    code = main(["run", str(MAIN_JOB), "--out", str(tmp_path), "--set", "mpc.horizon=0",
+                 "--quiet"])
+    assert code == 2
+    assert "mpc.horizon" in capsys.readouterr().err
+
+
+def test_weights_change_the_behaviour():
+    """A heavier lateral weight removes an offset faster (the weights reach the program)."""
+    soft = _straight_run(MPCOptions(weights=replace(MPCWeights(), lateral=2.0)), 8.0)[0]
+    hard = _straight_run(MPCOptions(weights=replace(MPCWeights(), lateral=200.0)), 8.0)[0]
+    assert (np.abs(hard.outputs["ey_1"][-1]) < np.abs(soft.outputs["ey_1"][-1]))
