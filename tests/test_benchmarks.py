@@ -133,3 +133,11 @@ def test_bench_ocp_quick(bench, tmp_path):
                                     "final_time_s", "iterations", "solve_s"})
     assert [r["success"] for r in rows] == [True]
     assert rows[0]["final_time_s"] > 20.0  # at least distance / speed limit
+
+
+def test_bench_mpc_quick(bench, tmp_path):
+    rows = bench("bench_mpc").main(["--quick", "--out", str(tmp_path)])
+    check_outputs(tmp_path, "mpc", {"controller", "compile", "plant", "min_clearance_m",
+                                    "median_ms", "p95_ms", "max_ms", "fallbacks"})
+    assert [r["controller"] for r in rows] == ["centralized", "centralized RTI"]
+    assert all(r["fallbacks"] == 0 and r["min_clearance_m"] > 0.0 for r in rows)

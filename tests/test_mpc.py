@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chs_ocp.cli import main
 from chs_ocp.clearance import exact_clearances
+from chs_ocp.cli import main
 from chs_ocp.closedloop import NoiseSpec, run_nmpc
 from chs_ocp.mine import MineLayout, path_entry_to_crosscut
 from chs_ocp.model import load_model
@@ -108,13 +108,13 @@ def test_separating_planes_bound_the_exact_clearance():
 
 
 def test_options_are_validated():
-    with pytest.raises(ValueError, match="MPCOptions.period"):
+    with pytest.raises(ValueError, match=r"MPCOptions\.period"):
         MPCOptions(period=0.0)
-    with pytest.raises(ValueError, match="MPCOptions.structure"):
+    with pytest.raises(ValueError, match=r"MPCOptions\.structure"):
         MPCOptions(structure="hierarchical")
-    with pytest.raises(ValueError, match="MPCOptions.horizon"):
+    with pytest.raises(ValueError, match=r"MPCOptions\.horizon"):
         MPCOptions(horizon=2.5)
-    with pytest.raises(ValueError, match="MPCWeights.lateral"):
+    with pytest.raises(ValueError, match=r"MPCWeights\.lateral"):
         MPCWeights(lateral=-1.0)
 
 

@@ -1,0 +1,146 @@
+"""Closed-loop NMPC of the main job: solve times, tracking and clearance (issue 5 item 4).
+
+Every row is one full closed-loop run of ``problems/crosscut_turn.toml`` (the 3-MBC train
+through the 90 deg turn, 0.2 s period, 4 s horizon, measurement noise as in the file) on the
+full nonlinear plant, run one after the other on the same machine:
+
+- the controllers side by side: centralized (IPOPT to convergence), centralized real-time
+  iteration (one ``sqpmethod`` step with OSQP per period), decentralized (one IPOPT agent per
+  MBC, Jacobi iteration on the shared predictions), each in CasADi's virtual machine and the
+  first two also JIT-compiled (``-O1``) when a C compiler exists;
+- the centralized controller on a plant whose ``mu_y``, ``phi`` and ``K`` are 30% below and
+  above the model file's (the controller keeps the nominal values).
+
+Solve times are per control period (all agents of the period, summed: the sequential cost on
+one core); median, 95th percentile and maximum over the run. Targets (DESIGN.md, issue 5):
+centralized median <= 20 ms and max <= 100 ms, RTI median <= 5 ms, every body clear of the
+pillars with nominal terrain and with +-30% mismatch.
+
+Run ``python benchmarks/bench_mpc.py`` (writes ``results/benchmarks/mpc.{json,md,meta.json}``;
+about 10 min on a 2-core machine).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import common
+
+from chs_ocp.mpc_scenario import run_mpc
+from chs_ocp.scenario import load_scenario
+
+SCENARIO = common.REPO_ROOT / "problems" / "crosscut_turn.toml"
+COLUMNS = (
+    common.Column("controller", "controller"),
+    common.Column("compile", "code"),
+    common.Column("plant", "plant"),
+    common.Column("success", "success"),
+    common.Column("min_clearance_m", "min clearance [m]", ".3f"),
+    common.Column("max_lateral_m", "max lateral [m]", ".3f"),
+    common.Column("rms_lateral_m", "RMS lateral [m]", ".4f"),
+    common.Column("rms_lateral_after_10s_m", "RMS lateral t>10 s [m]", ".4f"),
+    common.Column("min_dolly_margin_m", "min dolly margin [m]", ".3f"),
+    common.Column("median_ms", "median [ms]", ".2f"),
+    common.Column("p95_ms", "p95 [ms]", ".2f"),
+    common.Column("max_ms", "max [ms]", ".1f"),
+    common.Column("median_iterations", "median iter.", ".0f"),
+    common.Column("fallbacks", "fallbacks", "d"),
+    common.Column("build_s", "build [s]", ".1f"),
+)
+CONTROLLERS = {
+    "centralized": {"mpc.structure": "centralized"},
+    "centralized RTI": {"mpc.structure": "centralized", "mpc.rti": True},
+    "decentralized": {"mpc.structure": "decentralized"},
+}
+TERRAIN = {"mu_y": "terrain.mu_y", "phi": "terrain.friction_angle_deg",
+           "K": "terrain.shear_modulus"}
+
+
+def run(controller: str, compile_mode: str, plant: dict[str, float],
+        t_final: float | None) -> dict[str, Any]:
+    """One closed-loop run and its row."""
+    sets: dict[str, object] = {**CONTROLLERS[controller], "mpc.compile": compile_mode}
+    sets.update({f"model.{key}": value for key, value in plant.items()})
+    if t_final is not None:
+        sets["mpc.t_final"] = t_final
+    res = run_mpc(load_scenario(SCENARIO, sets))
+    m = res.metrics
+    after = res.t > 10.0
+    rms_after = max(float((res.outputs[f"ey_{i}"][after] ** 2).mean() ** 0.5)
+                    if after.any() else float("nan") for i in (1, 2, 3))
+    return {
+        "controller": controller, "compile": compile_mode,
+        "plant": ", ".join(f"{k} = {v:.4g}" for k, v in plant.items()) or "nominal",
+        "success": res.success, "min_clearance_m": m["min_clearance_m"],
+        "max_lateral_m": max(m["max_lateral_offset_m"]),
+        "rms_lateral_m": max(m["rms_lateral_offset_m"]),
+        "rms_lateral_after_10s_m": rms_after,
+        "min_dolly_margin_m": m["min_dolly_margin_m"],
+        "median_ms": 1e3 * m["solve_time_s"]["median"],
+        "p95_ms": 1e3 * m["solve_time_s"]["p95"], "max_ms": 1e3 * m["solve_time_s"]["max"],
+        "median_iterations": m["iterations"]["median"], "fallbacks": m["fallbacks"],
+        "build_s": m["build_time_s"], "message": res.message,
+    }
+
+
+def _verdicts(rows: list[dict[str, Any]]) -> list[str]:
+    def best(controller: str, key: str) -> float:
+        return min(r[key] for r in rows if r["controller"] == controller
+                   and r["plant"] == "nominal")
+
+    central, rti = best("centralized", "median_ms"), best("centralized RTI", "median_ms")
+    central_max = best("centralized", "max_ms")
+    clear = all(r["min_clearance_m"] >= 0.0 for r in rows)
+    return [
+        f"Target centralized median <= 20 ms: {central:.2f} ms "
+        f"({'met' if central <= 20 else 'NOT met'}); max <= 100 ms: {central_max:.1f} ms "
+        f"({'met' if central_max <= 100 else 'NOT met'}).",
+        f"Target RTI median <= 5 ms: {rti:.2f} ms ({'met' if rti <= 5 else 'NOT met'}).",
+        f"Every body clear of the pillars in every run: {'yes' if clear else 'NO'}.",
+    ]
+
+
+def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
+    """Run the benchmark and write ``mpc.json``, ``mpc.md`` and ``mpc.meta.json``.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments (default ``sys.argv[1:]``): ``--out``, ``--quick`` (a smoke
+        test: 2 s runs of the centralized and RTI controllers, no compilation, no mismatch).
+    """
+    args = common.base_parser(__doc__.splitlines()[0]).parse_args(argv)
+    t_final = 2.0 if args.quick else None
+    compiled = ["none"] if args.quick or common.c_compiler() is None else ["none", "jit"]
+    jobs = [(c, mode, {}) for c in CONTROLLERS for mode in compiled
+            if mode == "none" or c != "decentralized"]
+    if args.quick:
+        jobs = [job for job in jobs if job[0] != "decentralized"]
+    else:
+        nominal = load_scenario(SCENARIO).load_nominal_model().params.terrain.to_dict()
+        for key in TERRAIN.values():
+            field = key.split(".")[1]
+            for factor in (0.7, 1.3):
+                jobs.append(("centralized", "none", {key: factor * nominal[field]}))
+    rows = []
+    for controller, mode, plant in jobs:
+        rows.append(run(controller, mode, plant, t_final))
+        print(f"{controller:16s} {mode:5s} {rows[-1]['plant']:32s} "
+              f"median {rows[-1]['median_ms']:.2f} ms, clearance "
+              f"{rows[-1]['min_clearance_m']:.3f} m", flush=True)
+    notes = [
+        "One full run of problems/crosscut_turn.toml per row (150 s of simulated time, 750 "
+        "control periods, measurement noise of the file), run one after the other in this "
+        "process; solve times per control period, all agents summed.",
+        "plant: terrain keys of the simulated plant that differ from the model file (the "
+        "controller keeps the file's values); K = shear_modulus [m], phi in degrees.",
+        *([] if args.quick else _verdicts(rows)),
+    ]
+    common.write_results(args.out, "mpc", rows, COLUMNS, "Closed-loop NMPC",
+                         {"quick": args.quick, "scenario": str(SCENARIO.name),
+                          "jobs": [[c, m, p] for c, m, p in jobs]}, notes)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
