@@ -37,23 +37,34 @@ virtual machine, with a warning, when none does or compilation fails; ``"jit"`` 
 
 from __future__ import annotations
 
-import math
-import shutil
 import time
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from enum import StrEnum
+from dataclasses import dataclass
 
 import numpy as np
 
-from chs_ocp.clearance import _edges
+from chs_ocp.clearance import obstacles_near
 from chs_ocp.mine import MineLayout
 from chs_ocp.model import Model
-from chs_ocp.mpc_model import KinematicParams, geometry_function, kinematic_step
-from chs_ocp.mpc_nlp import MPCWeights, NlpLayout, build_nlp
+from chs_ocp.mpc_model import (
+    KinematicParams,
+    geometry_function,
+    identify_kinematics,
+    kinematic_step,
+)
+from chs_ocp.mpc_nlp import NlpLayout, build_nlp
+from chs_ocp.mpc_options import (
+    MPCOptions,
+    MPCStructure,
+    StepRecord,
+    accepted,
+    compile_options,
+    solver_options,
+)
 from chs_ocp.path import Path
 from chs_ocp.pathfollow import PathTracker
+from chs_ocp.separation import separating_planes
 
 __all__ = [
     "NMPC",
@@ -62,256 +73,6 @@ __all__ = [
     "StepRecord",
     "separating_planes",
 ]
-
-_DUMMY_PLANE = (0.0, 0.0, -1.0e3)
-"""A separating line that every point satisfies (``0 . c >= -1000``): an unused slot."""
-
-
-class MPCStructure(StrEnum):
-    """Who optimizes what."""
-
-    CENTRALIZED = "centralized"
-    DECENTRALIZED = "decentralized"
-
-
-_SOLVERS = ("ipopt", "sqp")
-_QP_SOLVERS = ("osqp", "qpoases", "qrqp")
-_COMPILE = ("auto", "jit", "none")
-
-
-@dataclass(frozen=True)
-class MPCOptions:
-    """Options of :class:`NMPC`.
-
-    Attributes
-    ----------
-    period : float
-        Control period ``T_s`` [s].
-    horizon : int
-        Prediction horizon in periods ``K`` (``K T_s`` seconds).
-    speed : float
-        Reference speed along the path [m/s].
-    track_speed_max : float
-        ``|VtR|, |VtL| <= track_speed_max`` [m/s].
-    track_accel_max : float
-        Track-speed rate limit [m/s²] (``|u_k - u_k-1| <= a T_s``).
-    margin : float
-        Clearance kept from the pillars [m].
-    dolly_margin : float or None
-        Distance kept from the dolly travel limits [m]; default the end-zone width (so the
-        dollies stay out of the high-friction end zones).
-    n_planes : int
-        Nearest obstacles per body and node with a clearance constraint.
-    obstacle_distance : float
-        Obstacles farther than this from the path are left out altogether [m].
-    structure : MPCStructure or str
-        ``"centralized"`` or ``"decentralized"``.
-    solver : str
-        ``"ipopt"`` or ``"sqp"``.
-    qp_solver : str
-        QP solver of ``"sqp"`` and of the RTI: ``"osqp"``, ``"qpoases"``, ``"qrqp"``.
-    rti : bool
-        Real-time iteration: one SQP step per period (implies ``"sqp"``).
-    max_iter : int
-        Iteration limit of a full solve.
-    soft : bool
-        Slack-softened dolly and clearance constraints (default); False makes them hard.
-    compile : str
-        ``"auto"``, ``"jit"`` or ``"none"`` (see the module docstring).
-    weights : MPCWeights
-        Cost weights.
-    design_radius : float
-        Turn radius at which the prediction kinematics are identified [m].
-    """
-
-    period: float = 0.2
-    horizon: int = 20
-    speed: float = 0.5
-    track_speed_max: float = 1.0
-    track_accel_max: float = 0.5
-    margin: float = 0.1
-    dolly_margin: float | None = None
-    n_planes: int = 2
-    obstacle_distance: float = 20.0
-    structure: MPCStructure | str = MPCStructure.CENTRALIZED
-    solver: str = "ipopt"
-    qp_solver: str = "osqp"
-    rti: bool = False
-    max_iter: int = 50
-    soft: bool = True
-    compile: str = "none"
-    weights: MPCWeights = field(default_factory=MPCWeights)
-    design_radius: float = 10.0
-
-    def __post_init__(self) -> None:
-        for name in ("period", "speed", "track_speed_max", "track_accel_max",
-                     "obstacle_distance", "design_radius"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"MPCOptions.{name} must be a finite number > 0, got {value!r}")
-        for name in ("margin",):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"MPCOptions.{name} must be a finite number >= 0, "
-                                 f"got {value!r}")
-        if self.dolly_margin is not None and not (0.0 <= self.dolly_margin < 10.0):
-            raise ValueError(f"MPCOptions.dolly_margin must be >= 0 [m], "
-                             f"got {self.dolly_margin!r}")
-        for name in ("horizon", "n_planes", "max_iter"):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-                raise ValueError(f"MPCOptions.{name} must be an integer >= 1, got {value!r}")
-        object.__setattr__(self, "structure", _choice("structure", self.structure,
-                                                      tuple(MPCStructure)))
-        object.__setattr__(self, "structure", MPCStructure(self.structure))
-        _choice("solver", self.solver, _SOLVERS)
-        _choice("qp_solver", self.qp_solver, _QP_SOLVERS)
-        _choice("compile", self.compile, _COMPILE)
-        if not isinstance(self.weights, MPCWeights):
-            raise ValueError(f"MPCOptions.weights must be MPCWeights, got {self.weights!r}")
-
-
-def _choice(name: str, value: object, allowed: Sequence) -> object:
-    if value not in allowed:
-        raise ValueError(f"MPCOptions.{name} must be one of "
-                         f"{', '.join(map(str, allowed))}; got {value!r}")
-    return value
-
-
-@dataclass(frozen=True)
-class StepRecord:
-    """What happened in one control period.
-
-    Attributes
-    ----------
-    t : float
-        Time [s].
-    solve_time_s : float
-        Wall time of the solves of the period (all agents) [s].
-    iterations : int
-        Solver iterations (summed over agents).
-    status : str
-        Solver return status (the worst agent's).
-    fallback : str
-        ``""`` (the plan was applied), ``"shifted_plan"`` or ``"stop"``.
-    max_slack : float
-        Largest constraint slack of the applied plan [m].
-    """
-
-    t: float
-    solve_time_s: float
-    iterations: int
-    status: str
-    fallback: str
-    max_slack: float
-
-
-def _obstacle_data(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    normals, offsets = _edges(np.asarray(vertices, dtype=float))
-    return np.asarray(vertices, dtype=float), normals, offsets
-
-
-def separating_planes(corners: np.ndarray, obstacles: Sequence[np.ndarray],
-                      n_planes: int) -> tuple[np.ndarray, np.ndarray]:
-    """Separating lines between predicted bodies and their nearest convex obstacles.
-
-    For every body and obstacle, the separating axis of largest gap among the obstacle's
-    outward edge normals and the body's inward edge normals (the SAT of
-    :mod:`chs_ocp.clearance`): the line ``n . c = h`` with ``h = max over the obstacle of n .
-    v``. A body whose corners all satisfy ``n . c >= h`` is clear of that obstacle.
-
-    Parameters
-    ----------
-    corners : numpy.ndarray, shape (K, B, 4, 2)
-        Counter-clockwise body corners at the nodes [m].
-    obstacles : sequence of numpy.ndarray (m, 2)
-        Convex counter-clockwise obstacle polygons [m].
-    n_planes : int
-        Lines kept per body and node: those of the nearest obstacles (smallest gap); unused
-        slots are ``(0, 0, -1000)``.
-
-    Returns
-    -------
-    planes : numpy.ndarray, shape (K, B, n_planes, 3)
-        ``[n_x, n_y, h]``.
-    gaps : numpy.ndarray, shape (K, B)
-        SAT gap to the nearest obstacle (a lower bound of the clearance; negative:
-        penetrating) [m].
-    """
-    c = np.asarray(corners, dtype=float)
-    shape = c.shape[:2]
-    planes = np.empty((*shape, n_planes, 3))
-    planes[...] = _DUMMY_PLANE
-    if not len(obstacles):
-        return planes, np.full(shape, np.inf)
-    edge = np.roll(c, -1, axis=2) - c
-    inward = np.stack([-edge[..., 1], edge[..., 0]], axis=-1)
-    inward /= np.linalg.norm(inward, axis=-1, keepdims=True)  # (K, B, 4, 2)
-    gaps, lines = [], []
-    for vertices, normals, offsets in map(_obstacle_data, obstacles):
-        # obstacle normals: (K, B, E)
-        gap_o = np.min(np.einsum("kbcd,ed->kbce", c, normals), axis=2) - offsets
-        # body normals: axis a = inward normal of the body (from the obstacle to the body)
-        h_b = np.max(np.einsum("kbad,vd->kbav", inward, vertices), axis=-1)
-        gap_b = np.min(np.einsum("kbad,kbcd->kbac", inward, c), axis=-1) - h_b
-        axes = np.concatenate([np.broadcast_to(normals, (*shape, *normals.shape)), inward],
-                              axis=2)
-        heights = np.concatenate([np.broadcast_to(offsets, (*shape, offsets.size)), h_b],
-                                 axis=2)
-        all_gaps = np.concatenate([gap_o, gap_b], axis=2)
-        best = np.argmax(all_gaps, axis=2)[..., None]
-        gaps.append(np.take_along_axis(all_gaps, best, axis=2)[..., 0])
-        lines.append(np.concatenate(
-            [np.take_along_axis(axes, best[..., None], axis=2)[:, :, 0],
-             np.take_along_axis(heights, best, axis=2)], axis=-1))
-    gaps_all = np.stack(gaps, axis=-1)  # (K, B, O)
-    lines_all = np.stack(lines, axis=2)  # (K, B, O, 3)
-    nearest = np.argsort(gaps_all, axis=-1)[..., :n_planes]
-    chosen = np.take_along_axis(lines_all, nearest[..., None], axis=2)
-    planes[:, :, : chosen.shape[2]] = chosen
-    return planes, np.min(gaps_all, axis=-1)
-
-
-def _compile_options(mode: str) -> dict:
-    """nlpsol options that JIT-compile the program's functions (empty if not compiling)."""
-    if mode == "none":
-        return {}
-    compiler = next((c for c in ("cc", "gcc", "clang") if shutil.which(c)), None)
-    if compiler is None:
-        if mode == "jit":
-            raise RuntimeError("MPCOptions.compile = 'jit' but no C compiler (cc, gcc, clang) "
-                               "is on PATH")
-        warnings.warn("no C compiler on PATH: the NMPC runs in CasADi's virtual machine",
-                      RuntimeWarning, stacklevel=3)
-        return {}
-    return {"jit": True, "compiler": "shell",
-            "jit_options": {"compiler": compiler, "flags": ["-O1"], "verbose": False},
-            "jit_temp_suffix": False}
-
-
-def _solver_options(options: MPCOptions) -> tuple[str, dict]:
-    quiet_qp = {"osqp": {"osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
-                                  "max_iter": 4000, "polish": True},
-                         "error_on_fail": False},
-                "qpoases": {"printLevel": "none", "error_on_fail": False, "sparse": True},
-                "qrqp": {"print_iter": False, "print_header": False, "print_info": False,
-                         "error_on_fail": False}}[options.qp_solver]
-    if options.rti or options.solver == "sqp":
-        return "sqpmethod", {
-            "qpsol": options.qp_solver, "qpsol_options": quiet_qp,
-            "max_iter": 1 if options.rti else options.max_iter,
-            "print_header": False, "print_iteration": False, "print_status": False,
-            "print_time": False, "error_on_fail": False, "convexify_strategy": "regularize",
-        }
-    return "ipopt", {
-        "print_time": False, "error_on_fail": False,
-        "ipopt": {"print_level": 0, "sb": "yes", "max_iter": options.max_iter, "tol": 1e-6,
-                  "acceptable_tol": 1e-4, "acceptable_iter": 3,
-                  "warm_start_init_point": "yes", "mu_init": 1e-3,
-                  "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
-                  "mu_strategy": "adaptive"},
-    }
-
 
 @dataclass
 class _Agent:
@@ -357,9 +118,6 @@ class NMPC:
                  options: MPCOptions | None = None,
                  kinematics: KinematicParams | None = None,
                  stop_progress: Sequence[float] | None = None) -> None:
-        from chs_ocp.clearance import obstacles_near
-        from chs_ocp.mpc_model import identify_kinematics
-
         self.model = model
         self.path = path
         self.options = opts = MPCOptions() if options is None else options
@@ -375,8 +133,8 @@ class NMPC:
         dolly = model.params.dolly
         dolly_margin = dolly.end_zone_width if opts.dolly_margin is None else opts.dolly_margin
         start = time.perf_counter()
-        plugin, solver_opts = _solver_options(opts)
-        compiled = _compile_options(opts.compile)
+        plugin, solver_opts = solver_options(opts)
+        compiled = compile_options(opts.compile)
         self._agents = [_Agent(self._build(free, plugin, solver_opts, compiled, dolly_margin))
                         for free in groups]
         self.build_time_s = time.perf_counter() - start
@@ -451,18 +209,16 @@ class NMPC:
 
     def _guess(self, q: np.ndarray, u_ff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Shifted previous plan, or the feed-forward rolled out (poses (K+1, 3N), u (K, 2N))."""
-        if self._plan_q is None:
-            u = u_ff
-        else:
+        if self._plan_q is not None:  # the plan one period on, its last pose rolled out
             u = np.vstack([self._plan_u[1:], self._plan_u[-1:]])
+            last = np.asarray(self._rollout(self._plan_q[-1], u[-1])).ravel()
+            poses = np.vstack([self._plan_q[1:], last[None]])
+            poses[0] = q  # re-anchored at the measurement
+            return poses, u
         poses = [q]
         for k in range(self.options.horizon):
-            poses.append(np.asarray(self._rollout(poses[-1], u[k])).ravel())
-        if self._plan_q is not None:  # keep the plan's poses, re-anchored at the measurement
-            shifted = np.vstack([self._plan_q[1:], poses[-1][None]])
-            shifted[0] = q
-            return shifted, u
-        return np.array(poses), u
+            poses.append(np.asarray(self._rollout(poses[-1], u_ff[k])).ravel())
+        return np.array(poses), u_ff
 
     # ------------------------------------------------------------------ one period
     def step(self, t: float, x) -> np.ndarray:
@@ -496,12 +252,12 @@ class NMPC:
                                     layout.ubg, agent.lam_x, agent.lam_g)
                 stats = layout.solver.stats()
                 status = str(stats.get("return_status", "unknown"))
-                success = self._accepted(stats, sol)
+                success = accepted(opts, stats, sol)
                 iterations += int(stats.get("iter_count", 0))
             except RuntimeError as exc:  # a solver that throws: counted, never raised
                 status, success, sol = f"error: {str(exc).splitlines()[0]}", False, None
             elapsed += time.perf_counter() - begin
-            statuses.append(status)
+            statuses.append((status, success))
             if not success:
                 ok = False
                 agent.w = agent.lam_x = agent.lam_g = None
@@ -520,7 +276,7 @@ class NMPC:
         u = np.clip(u, -opts.track_speed_max, opts.track_speed_max)
         self._u_applied = u
         self.log.append(StepRecord(float(t), elapsed, iterations,
-                                   next((s for s in statuses if not _good(s)), statuses[0]),
+                                   next((s for s, good in statuses if not good), statuses[0][0]),
                                    fallback, slack))
         return u
 
@@ -532,13 +288,6 @@ class NMPC:
             block[:-1] = block[1:].copy()
         layout.variables.view(shifted, "q")[0] = q0
         return shifted
-
-    def _accepted(self, stats: dict, sol: dict) -> bool:
-        finite = all(np.all(np.isfinite(sol[k])) for k in ("x", "lam_g"))
-        if self.options.rti:
-            return finite and stats.get("return_status") not in ("Infeasible_Problem_Detected",
-                                                                   "Search_Direction_Becomes_Too_Small")
-        return finite and bool(stats.get("success", False))
 
     def _fallback(self) -> tuple[np.ndarray, str]:
         """Next input of the last good plan, else a ramp of every track to rest."""
@@ -570,6 +319,3 @@ class NMPC:
         }
 
 
-def _good(status: str) -> bool:
-    return status in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "SUCCESS",
-                      "Maximum_Iterations_Exceeded")

@@ -1,0 +1,217 @@
+"""Options of the NMPC, its solver configurations and the record of one control period.
+
+:class:`MPCOptions` are the typed, validated options of :class:`chs_ocp.mpc.NMPC`;
+:func:`solver_options` turns them into a CasADi ``nlpsol`` plugin and its options (IPOPT to
+convergence with warm-start settings; ``sqpmethod`` with a QP solver, one iteration for the
+real-time iteration); :func:`compile_options` adds JIT compilation with the system C compiler
+when one exists; :func:`accepted` decides whether a solve's result may be applied.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from chs_ocp.mpc_nlp import MPCWeights
+
+__all__ = ["MPCOptions", "MPCStructure", "StepRecord", "accepted", "compile_options",
+           "solver_options"]
+
+class MPCStructure(StrEnum):
+    """Who optimizes what."""
+
+    CENTRALIZED = "centralized"
+    DECENTRALIZED = "decentralized"
+
+
+_SOLVERS = ("ipopt", "sqp")
+_QP_SOLVERS = ("osqp", "qpoases", "qrqp")
+_COMPILE = ("auto", "jit", "none")
+
+
+@dataclass(frozen=True)
+class MPCOptions:
+    """Options of :class:`NMPC`.
+
+    Attributes
+    ----------
+    period : float
+        Control period ``T_s`` [s].
+    horizon : int
+        Prediction horizon in periods ``K`` (``K T_s`` seconds).
+    speed : float
+        Reference speed along the path [m/s].
+    track_speed_max : float
+        ``|VtR|, |VtL| <= track_speed_max`` [m/s].
+    track_accel_max : float
+        Track-speed rate limit [m/s²] (``|u_k - u_k-1| <= a T_s``).
+    margin : float
+        Clearance kept from the pillars [m].
+    dolly_margin : float or None
+        Distance kept from the dolly travel limits [m]; default the end-zone width (so the
+        dollies stay out of the high-friction end zones).
+    n_planes : int
+        Nearest obstacles per body and node with a clearance constraint.
+    obstacle_distance : float
+        Obstacles farther than this from the path are left out altogether [m].
+    structure : MPCStructure or str
+        ``"centralized"`` or ``"decentralized"``.
+    solver : str
+        ``"ipopt"`` or ``"sqp"``.
+    qp_solver : str
+        QP solver of ``"sqp"`` and of the RTI: ``"osqp"``, ``"qpoases"``, ``"qrqp"``.
+    rti : bool
+        Real-time iteration: one SQP step per period (implies ``"sqp"``).
+    max_iter : int
+        Iteration limit of a full solve.
+    soft : bool
+        Slack-softened dolly and clearance constraints (default); False makes them hard.
+    compile : str
+        ``"auto"``, ``"jit"`` or ``"none"`` (see the module docstring).
+    weights : MPCWeights
+        Cost weights.
+    design_radius : float
+        Turn radius at which the prediction kinematics are identified [m].
+    """
+
+    period: float = 0.2
+    horizon: int = 20
+    speed: float = 0.5
+    track_speed_max: float = 1.0
+    track_accel_max: float = 0.5
+    margin: float = 0.1
+    dolly_margin: float | None = None
+    n_planes: int = 2
+    obstacle_distance: float = 20.0
+    structure: MPCStructure | str = MPCStructure.CENTRALIZED
+    solver: str = "ipopt"
+    qp_solver: str = "osqp"
+    rti: bool = False
+    max_iter: int = 50
+    soft: bool = True
+    compile: str = "none"
+    weights: MPCWeights = field(default_factory=MPCWeights)
+    design_radius: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("period", "speed", "track_speed_max", "track_accel_max",
+                     "obstacle_distance", "design_radius"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"MPCOptions.{name} must be a finite number > 0, got {value!r}")
+        for name in ("margin",):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"MPCOptions.{name} must be a finite number >= 0, "
+                                 f"got {value!r}")
+        if self.dolly_margin is not None and not (0.0 <= self.dolly_margin < 10.0):
+            raise ValueError(f"MPCOptions.dolly_margin must be >= 0 [m], "
+                             f"got {self.dolly_margin!r}")
+        for name in ("horizon", "n_planes", "max_iter"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                raise ValueError(f"MPCOptions.{name} must be an integer >= 1, got {value!r}")
+        object.__setattr__(self, "structure", _choice("structure", self.structure,
+                                                      tuple(MPCStructure)))
+        object.__setattr__(self, "structure", MPCStructure(self.structure))
+        _choice("solver", self.solver, _SOLVERS)
+        _choice("qp_solver", self.qp_solver, _QP_SOLVERS)
+        _choice("compile", self.compile, _COMPILE)
+        if not isinstance(self.weights, MPCWeights):
+            raise ValueError(f"MPCOptions.weights must be MPCWeights, got {self.weights!r}")
+
+
+def _choice(name: str, value: object, allowed: Sequence) -> object:
+    if value not in allowed:
+        raise ValueError(f"MPCOptions.{name} must be one of "
+                         f"{', '.join(map(str, allowed))}; got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """What happened in one control period.
+
+    Attributes
+    ----------
+    t : float
+        Time [s].
+    solve_time_s : float
+        Wall time of the solves of the period (all agents) [s].
+    iterations : int
+        Solver iterations (summed over agents).
+    status : str
+        Solver return status (the worst agent's).
+    fallback : str
+        ``""`` (the plan was applied), ``"shifted_plan"`` or ``"stop"``.
+    max_slack : float
+        Largest constraint slack of the applied plan [m].
+    """
+
+    t: float
+    solve_time_s: float
+    iterations: int
+    status: str
+    fallback: str
+    max_slack: float
+
+
+def compile_options(mode: str) -> dict:
+    """nlpsol options that JIT-compile the program's functions (empty if not compiling)."""
+    if mode == "none":
+        return {}
+    compiler = next((c for c in ("cc", "gcc", "clang") if shutil.which(c)), None)
+    if compiler is None:
+        if mode == "jit":
+            raise RuntimeError("MPCOptions.compile = 'jit' but no C compiler (cc, gcc, clang) "
+                               "is on PATH")
+        warnings.warn("no C compiler on PATH: the NMPC runs in CasADi's virtual machine",
+                      RuntimeWarning, stacklevel=3)
+        return {}
+    return {"jit": True, "compiler": "shell",
+            "jit_options": {"compiler": compiler, "flags": ["-O1"], "verbose": False},
+            "jit_temp_suffix": False}
+
+
+def solver_options(options: MPCOptions) -> tuple[str, dict]:
+    quiet_qp = {"osqp": {"osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
+                                  "max_iter": 4000, "polish": True},
+                         "error_on_fail": False},
+                "qpoases": {"printLevel": "none", "error_on_fail": False, "sparse": True},
+                "qrqp": {"print_iter": False, "print_header": False, "print_info": False,
+                         "error_on_fail": False}}[options.qp_solver]
+    if options.rti or options.solver == "sqp":
+        return "sqpmethod", {
+            "qpsol": options.qp_solver, "qpsol_options": quiet_qp,
+            "max_iter": 1 if options.rti else options.max_iter,
+            "print_header": False, "print_iteration": False, "print_status": False,
+            "print_time": False, "error_on_fail": False, "convexify_strategy": "regularize",
+        }
+    return "ipopt", {
+        "print_time": False, "error_on_fail": False,
+        "ipopt": {"print_level": 0, "sb": "yes", "max_iter": options.max_iter, "tol": 1e-6,
+                  "acceptable_tol": 1e-4, "acceptable_iter": 3,
+                  "warm_start_init_point": "yes", "mu_init": 1e-3,
+                  "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
+                  "mu_strategy": "adaptive"},
+    }
+
+
+_RTI_STATUSES = ("Solve_Succeeded", "Maximum_Iterations_Exceeded")
+"""Statuses of a real-time iteration that took its one SQP step."""
+
+
+def accepted(options: MPCOptions, stats: dict, solution: dict) -> bool:
+    """Whether a solve's plan may be applied: finite, and converged (a full solve) or one
+    SQP step taken (the real-time iteration, which stops at its iteration limit by design)."""
+    if not all(np.all(np.isfinite(solution[k])) for k in ("x", "lam_g")):
+        return False
+    if options.rti:
+        return stats.get("return_status") in _RTI_STATUSES
+    return bool(stats.get("success", False))
