@@ -11,16 +11,23 @@ The public API (DESIGN.md)::
     res.save("results/run1"); chs.load_result("results/run1")
     x, u = chs.trim(model, 0.5)                  # steady straight running
     sys = chs.linearize(model, x, u)             # control.StateSpace with labels
+    ctl = chs.NMPC(model, path, layout, chs.MPCOptions(period=0.2, horizon=20))
+    res = chs.run_nmpc(plant, ctl, x0, t_final=150.0, layout=layout)   # closed loop
 """
 
 from importlib.metadata import PackageNotFoundError, version
 
 from chs_ocp.clearance import clearance_function, exact_clearances
+from chs_ocp.closedloop import NoiseSpec, run_nmpc
 from chs_ocp.errors import InputFileError
 from chs_ocp.linearize import linearize, path_error_model
 from chs_ocp.mine import MineError, MineLayout, path_entry_to_crosscut
 from chs_ocp.model import Model, ModelOptions, load_model
 from chs_ocp.model_file import ModelFileError, load_params, params_from_dict
+from chs_ocp.mpc import NMPC
+from chs_ocp.mpc_model import KinematicParams, identify_kinematics
+from chs_ocp.mpc_nlp import MPCWeights
+from chs_ocp.mpc_options import MPCOptions
 from chs_ocp.ocp import OCP, Constraint, Guess, Objective, SolverOptions, TrackLimits
 from chs_ocp.ocp import solve as solve_ocp
 from chs_ocp.params import GRAVITY, ModelParams
@@ -42,10 +49,14 @@ except PackageNotFoundError:  # running from a source tree without installation
 __all__ = [
     "DEFAULT_DT",
     "GRAVITY",
+    "NMPC",
     "OCP",
     "Constraint",
     "Guess",
     "InputFileError",
+    "KinematicParams",
+    "MPCOptions",
+    "MPCWeights",
     "Method",
     "MineError",
     "MineLayout",
@@ -53,6 +64,7 @@ __all__ = [
     "ModelFileError",
     "ModelOptions",
     "ModelParams",
+    "NoiseSpec",
     "Objective",
     "Path",
     "Result",
@@ -68,6 +80,7 @@ __all__ = [
     "clearance_function",
     "draw_train",
     "exact_clearances",
+    "identify_kinematics",
     "linearize",
     "load_model",
     "load_params",
@@ -78,6 +91,7 @@ __all__ = [
     "path_error_model",
     "place_train",
     "plot_result",
+    "run_nmpc",
     "run_simulation",
     "simulate",
     "software_versions",
