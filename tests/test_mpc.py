@@ -286,3 +286,28 @@ def test_weights_change_the_behaviour():
     soft = _straight_run(MPCOptions(weights=replace(MPCWeights(), lateral=2.0)), 8.0)[0]
     hard = _straight_run(MPCOptions(weights=replace(MPCWeights(), lateral=200.0)), 8.0)[0]
     assert (np.abs(hard.outputs["ey_1"][-1]) < np.abs(soft.outputs["ey_1"][-1]))
+
+
+# ------------------------------------------------------------------------- compiled code
+def test_jit_compiled_controller_agrees_with_the_virtual_machine():
+    """The JIT-compiled program (system C compiler) gives the same plan as CasADi's VM."""
+    from chs_ocp.mpc_options import compile_options
+
+    if not compile_options("auto"):
+        pytest.skip("no C compiler on PATH")
+    x = offset_state(ONE, STRAIGHT, place_train(ONE, STRAIGHT, 45.0, 0.5), 0.2)
+    plans = [NMPC(ONE, STRAIGHT, None, MPCOptions(horizon=5, compile=mode)).step(0.0, x)
+             for mode in ("none", "jit")]
+    np.testing.assert_allclose(plans[0], plans[1], atol=1e-8)
+
+
+def test_without_a_compiler_auto_falls_back_to_the_virtual_machine(monkeypatch):
+    """``compile = "auto"`` with no C compiler warns and runs; ``"jit"`` is an error."""
+    import chs_ocp.mpc_options as mpc_options
+
+    monkeypatch.setattr(mpc_options.shutil, "which", lambda name: None)
+    with pytest.warns(RuntimeWarning, match="no C compiler"):
+        controller = NMPC(ONE, STRAIGHT, None, MPCOptions(horizon=5, compile="auto"))
+    assert np.all(np.isfinite(controller.step(0.0, place_train(ONE, STRAIGHT, 45.0, 0.5))))
+    with pytest.raises(RuntimeError, match="no C compiler"):
+        NMPC(ONE, STRAIGHT, None, MPCOptions(horizon=5, compile="jit"))
