@@ -10,7 +10,9 @@ when one exists; :func:`accepted` decides whether a solve's result may be applie
 from __future__ import annotations
 
 import math
+import os
 import shutil
+import tempfile
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -175,8 +177,10 @@ def compile_options(mode: str) -> dict:
                       RuntimeWarning, stacklevel=3)
         return {}
     return {"jit": True, "compiler": "shell",
-            "jit_options": {"compiler": compiler, "flags": ["-O1"], "verbose": False},
-            "jit_temp_suffix": False}
+            "jit_options": {"compiler": compiler, "flags": ["-O1"], "verbose": False,
+                            "directory": os.path.join(tempfile.gettempdir(), "")},
+            "jit_name": "chs_ocp_nmpc",
+            "jit_temp_suffix": True}  # unique files outside the working directory
 
 
 def solver_options(options: MPCOptions) -> tuple[str, dict]:
