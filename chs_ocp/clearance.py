@@ -62,6 +62,7 @@ __all__ = [
     "exact_clearance_function",
     "exact_clearances",
     "obstacles_near",
+    "polygon_edges",
 ]
 
 DEFAULT_SMOOTHING = 0.05
@@ -79,7 +80,7 @@ class _Convex(NamedTuple):
     offsets: list
 
 
-def _edges(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def polygon_edges(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Outward unit normals (m, 2) and offsets (m,) of a convex counter-clockwise polygon."""
     if vertices.ndim != 2 or vertices.shape[1] != 2 or len(vertices) < 3:
         raise ValueError(f"obstacle polygons must be (m, 2) arrays, m >= 3, got {vertices.shape}")
@@ -93,7 +94,7 @@ def _edges(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _polygon(vertices: np.ndarray) -> _Convex:
-    normals, offsets = _edges(vertices)
+    normals, offsets = polygon_edges(vertices)
     return _Convex([tuple(v) for v in vertices], [tuple(n) for n in normals], list(offsets))
 
 
@@ -304,7 +305,7 @@ def obstacles_near(layout: MineLayout, path: Path, distance: float,
     points = np.stack([x, y], axis=-1)
     near = []
     for k, vertices in enumerate(layout.obstacles()):
-        normals, offsets = _edges(vertices)
+        normals, offsets = polygon_edges(vertices)
         if np.min(np.max(points @ normals.T - offsets, axis=1)) <= distance + 0.5 * step:
             near.append(k)
     return near

@@ -119,6 +119,7 @@ def run_nmpc(
     layout: MineLayout | None = None,
     noise: NoiseSpec | None = None,
     progress: Callable[..., None] | None = None,
+    route_tolerance: float = 1.0,
 ) -> Result:
     """Run the NMPC on the plant and measure it.
 
@@ -139,6 +140,9 @@ def run_nmpc(
     progress : callable, optional
         ``progress(step, t, t_final, detail=...)``, the detail being the last period's solve
         time, status and the fallback count.
+    route_tolerance : float
+        The route is completed when every MBC's final progress is within this of its stop
+        point (``controller.stop_progress``) [m].
 
     Returns
     -------
@@ -178,7 +182,7 @@ def run_nmpc(
     metrics.update(controller.statistics())
     stop = controller.stop_progress
     final = e.s[-1]
-    completed = bool(stop is not None and np.all(final >= stop - 1.0))
+    completed = bool(stop is not None and np.all(final >= stop - route_tolerance))
     margin = metrics.get("min_dolly_margin_m")
     metrics.update({
         "control_period_s": period,

@@ -64,7 +64,7 @@ from chs_ocp.mpc_options import (
 )
 from chs_ocp.path import Path
 from chs_ocp.pathfollow import PathTracker
-from chs_ocp.separation import separating_planes
+from chs_ocp.separation import obstacle, separating_planes
 
 __all__ = [
     "NMPC",
@@ -74,14 +74,64 @@ __all__ = [
     "separating_planes",
 ]
 
+def _advance(rows: np.ndarray, k: int) -> np.ndarray:
+    """``rows`` advanced by ``k >= 1`` rows (the last row repeated at the end)."""
+    k = min(k, len(rows))
+    return np.concatenate([rows[k:], np.repeat(rows[-1:], k, axis=0)])
+
+
 @dataclass
 class _Agent:
-    """One program and its warm start (the centralized controller has one agent)."""
+    """One program, its last good plan and its warm start (centralized: one agent).
+
+    ``age`` counts the periods since the plan was made (0: this period's solve).
+    """
 
     layout: NlpLayout
-    w: np.ndarray | None = None
+    rollout: object
+    cols_q: np.ndarray
+    cols_u: np.ndarray
+    plan_q: np.ndarray | None = None
+    plan_u: np.ndarray | None = None
+    plan_slack: np.ndarray | None = None
     lam_x: np.ndarray | None = None
     lam_g: np.ndarray | None = None
+    age: int = 0
+
+    def forget(self) -> None:
+        self.plan_q = self.plan_u = self.plan_slack = self.lam_x = self.lam_g = None
+        self.age = 0
+
+    def guess(self, q: np.ndarray, u_ff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Its plan advanced to now (poses re-anchored at ``q``, the tail rolled out) or the
+        feed-forward rolled out: poses (K+1, 3F), inputs (K, 2F)."""
+        if self.plan_q is None:
+            u = u_ff
+            poses = np.empty((len(u) + 1, q.size))
+            poses[0], first = q, 1
+        else:
+            shift = self.age + 1
+            u = _advance(self.plan_u, shift)
+            poses = _advance(self.plan_q, shift)
+            poses[0], first = q, max(1, len(poses) - shift)
+        for k in range(first, len(poses)):
+            poses[k] = np.asarray(self.rollout(poses[k - 1], u[k - 1])).ravel()
+        return poses, u
+
+    def warm_start(self, guess_q: np.ndarray, guess_u: np.ndarray) -> dict:
+        """Primal (and, after a fresh plan, dual) warm start of the program."""
+        layout = self.layout
+        slack = (np.zeros(layout.variables.shapes["slack"]) if self.plan_slack is None
+                 else _advance(self.plan_slack, self.age + 1))
+        start = {"x0": layout.variables.pack(q=guess_q, u=guess_u, slack=slack),
+                 "lam_x0": None, "lam_g0": None}
+        if self.lam_x is not None and self.age == 0:  # multipliers one node on
+            lam = self.lam_x.copy()
+            for name in ("q", "u", "slack"):
+                view = layout.variables.view(lam, name)
+                view[...] = _advance(view, 1)
+            start.update(lam_x0=lam, lam_g0=self.lam_g[layout.g_shift])
+        return start
 
 
 class NMPC:
@@ -109,9 +159,20 @@ class NMPC:
     log : list of StepRecord
         One record per call of :meth:`step`.
     fallbacks : int
-        Number of periods in which the fallback was used.
+        Number of periods in which some agent used its fallback.
     build_time_s : float
         Time to build (and compile) the programs [s].
+
+    Raises
+    ------
+    ValueError
+        Options that do not fit the model or the path (naming the option): a dolly margin of
+        half the travel or more, a reference speed whose feed-forward exceeds the track-speed
+        limit in the tightest turn of the path.
+    chs_ocp.mpc_model.IdentificationError
+        No steady turn of the model at the design speed and radius.
+    RuntimeError
+        ``compile = "jit"`` without a C compiler, or its compilation failing.
     """
 
     def __init__(self, model: Model, path: Path, layout: MineLayout | None = None,
@@ -121,27 +182,40 @@ class NMPC:
         self.model = model
         self.path = path
         self.options = opts = MPCOptions() if options is None else options
-        self.kinematics = (identify_kinematics(model, opts.speed, opts.design_radius)
-                           if kinematics is None else kinematics)
+        dolly = model.params.dolly
+        dolly_margin = dolly.end_zone_width if opts.dolly_margin is None else opts.dolly_margin
+        if model.params.n_pig and not dolly_margin < 0.5 * (dolly.travel_max - dolly.travel_min):
+            raise ValueError(f"MPCOptions.dolly_margin = {dolly_margin} m leaves no dolly "
+                             f"travel (half the travel is "
+                             f"{0.5 * (dolly.travel_max - dolly.travel_min)} m)")
+        self.kinematics = kin = (identify_kinematics(model, opts.speed, opts.design_radius)
+                                 if kinematics is None else kinematics)
+        kappa = float(np.max(np.abs(path.point(path.grid)[3])))
+        needed = float(np.max(np.abs(kin.track_speeds(np.full(model.n_mbc, opts.speed),
+                                                      np.full(model.n_mbc, kappa)))))
+        if needed > opts.track_speed_max:
+            raise ValueError(f"MPCOptions.speed = {opts.speed} m/s needs track speeds of "
+                             f"{needed:.3f} m/s in the tightest turn of the path (radius "
+                             f"{1.0 / kappa:.2f} m), above track_speed_max = "
+                             f"{opts.track_speed_max} m/s")
         self._stop = None if stop_progress is None else np.asarray(stop_progress, float)
         self.obstacles = ([] if layout is None else
-                          [layout.obstacles()[k] for k in
+                          [obstacle(layout.obstacles()[k]) for k in
                            obstacles_near(layout, path, opts.obstacle_distance)])
         n = model.n_mbc
         groups = ([tuple(range(n))] if opts.structure is MPCStructure.CENTRALIZED
                   else [(i,) for i in range(n)])
-        dolly = model.params.dolly
-        dolly_margin = dolly.end_zone_width if opts.dolly_margin is None else opts.dolly_margin
         start = time.perf_counter()
         plugin, solver_opts = solver_options(opts)
         compiled = compile_options(opts.compile)
-        self._agents = [_Agent(self._build(free, plugin, solver_opts, compiled, dolly_margin))
-                        for free in groups]
+        self._agents = [
+            _Agent(self._build(free, plugin, solver_opts, compiled, dolly_margin),
+                   kinematic_step(kin.subset(free), opts.period),
+                   np.concatenate([np.arange(3 * i, 3 * i + 3) for i in free]),
+                   np.concatenate([np.arange(2 * i, 2 * i + 2) for i in free]))
+            for free in groups]
         self.build_time_s = time.perf_counter() - start
         self._geometry = geometry_function(model).map(opts.horizon + 1)
-        self._rollout = kinematic_step(self.kinematics, opts.period)
-        self.log: list[StepRecord] = []
-        self.fallbacks = 0
         self.reset()
 
     def _build(self, free, plugin, solver_opts, compiled, dolly_margin) -> NlpLayout:
@@ -167,17 +241,12 @@ class NMPC:
     # ------------------------------------------------------------------ state of the loop
     def reset(self) -> None:
         """Forget the plans and the applied input (a new run)."""
-        n, k = self.model.n_mbc, self.options.horizon
         self._tracker = PathTracker(self.model, self.path)
-        self._plan_q: np.ndarray | None = None  # (K+1, 3N) predicted poses of every MBC
-        self._plan_u: np.ndarray | None = None  # (K, 2N)
-        self._plan_age = 0
-        self._u_applied = np.zeros(2 * n)
+        self._u_applied: np.ndarray | None = None
         self._stop_at = self._stop
-        self._slack = np.zeros(k + 1)
         for agent in self._agents:
-            agent.w = agent.lam_x = agent.lam_g = None
-        self.log = []
+            agent.forget()
+        self.log: list[StepRecord] = []
         self.fallbacks = 0
 
     def __call__(self, t: float, x) -> np.ndarray:
@@ -190,113 +259,119 @@ class NMPC:
 
     # ------------------------------------------------------------------ the reference
     def _reference(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Reference points (K+1, N, 3) and feed-forward track speeds (K, 2N)."""
+        """Reference poses (K+1, N, 3) and feed-forward track speeds (K, 2N).
+
+        The reference heading is the path's minus the steady sideslip of the kinematics
+        (:meth:`KinematicParams.sideslip`), so that following it keeps the centre on the path.
+        """
         opts, n = self.options, self.model.n_mbc
         s0 = self._tracker.errors(np.column_stack([q.reshape(n, 3), np.zeros((n, 3))])
                                   .ravel()).s
         if self._stop_at is None:
             self._stop_at = self.path.length - (s0[0] - s0)
         steps = np.arange(opts.horizon + 1)[:, None] * opts.period * opts.speed
-        s = np.minimum(s0[None, :] + steps, self._stop_at[None, :])
-        s = np.maximum(s, s0[None, :])
+        s = np.maximum(np.minimum(s0[None, :] + steps, self._stop_at[None, :]), s0[None, :])
         x, y, psi, kappa = self.path.point(s)
         theta = q.reshape(n, 3)[:, 2]
         psi = psi + 2.0 * np.pi * np.round((theta - psi[0]) / (2.0 * np.pi))
         speed = np.diff(s, axis=0) / opts.period
         u_ff = self.kinematics.track_speeds(speed, kappa[:-1])
-        return np.stack([x, y, psi], axis=-1), np.clip(u_ff, -opts.track_speed_max,
-                                                        opts.track_speed_max)
-
-    def _guess(self, q: np.ndarray, u_ff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Shifted previous plan, or the feed-forward rolled out (poses (K+1, 3N), u (K, 2N))."""
-        if self._plan_q is not None:  # the plan one period on, its last pose rolled out
-            u = np.vstack([self._plan_u[1:], self._plan_u[-1:]])
-            last = np.asarray(self._rollout(self._plan_q[-1], u[-1])).ravel()
-            poses = np.vstack([self._plan_q[1:], last[None]])
-            poses[0] = q  # re-anchored at the measurement
-            return poses, u
-        poses = [q]
-        for k in range(self.options.horizon):
-            poses.append(np.asarray(self._rollout(poses[-1], u_ff[k])).ravel())
-        return np.array(poses), u_ff
+        heading = psi - self.kinematics.sideslip(kappa)
+        return np.stack([x, y, heading], axis=-1), np.clip(u_ff, -opts.track_speed_max,
+                                                            opts.track_speed_max)
 
     # ------------------------------------------------------------------ one period
-    def step(self, t: float, x) -> np.ndarray:
-        """Track speeds (2N,) [m/s] for the measured state ``x`` (6N,) at time ``t`` [s]."""
-        opts, n = self.options, self.model.n_mbc
-        q = np.asarray(x, dtype=float).reshape(n, 6)[:, :3].ravel()
+    def _prepare(self, x: np.ndarray):
+        """Reference, warm starts and separating lines of this period."""
+        opts = self.options
+        q = x.reshape(self.model.n_mbc, 6)[:, :3].ravel()
         ref, u_ff = self._reference(q)
-        guess_q, guess_u = self._guess(q, u_ff)
-        corners = np.asarray(self._geometry(guess_q.T)[1])  # (B, 8 (K+1))
-        n_bodies = corners.shape[0]
-        corners = corners.reshape(n_bodies, opts.horizon + 1, 8).transpose(1, 0, 2)
-        planes, _ = separating_planes(corners.reshape(opts.horizon + 1, n_bodies, 4, 2),
-                                      self.obstacles, opts.n_planes)
-        new_q, new_u = guess_q.copy(), guess_u.copy()
-        elapsed, iterations, statuses, ok, slack = 0.0, 0, [], True, 0.0
+        guess_q = np.empty((opts.horizon + 1, q.size))
+        guess_u = np.empty_like(u_ff)
         for agent in self._agents:
-            layout = agent.layout
-            free = list(layout.free)
-            cols_q = np.concatenate([np.arange(3 * i, 3 * i + 3) for i in free])
-            cols_u = np.concatenate([np.arange(2 * i, 2 * i + 2) for i in free])
-            p = layout.parameters.pack(
-                poses=guess_q, u_prev=self._u_applied[cols_u], ref=ref[:, free],
-                u_ff=u_ff[:, cols_u], planes=planes[:, list(layout.bodies)])
-            if agent.w is None:
-                agent.w = layout.variables.pack(q=guess_q[:, cols_q], u=guess_u[:, cols_u])
+            guess_q[:, agent.cols_q], guess_u[:, agent.cols_u] = agent.guess(
+                q[agent.cols_q], u_ff[:, agent.cols_u])
+        corners = np.asarray(self._geometry(guess_q.T)[1])  # (B, 8 (K+1))
+        bodies = corners.shape[0]
+        corners = corners.reshape(bodies, opts.horizon + 1, 4, 2).transpose(1, 0, 2, 3)
+        planes, _ = separating_planes(corners, self.obstacles, opts.n_planes)
+        return ref, u_ff, guess_q, guess_u, planes
+
+    def _solve(self, agent: _Agent, prepared) -> tuple[bool, str, dict | None, int]:
+        """Solve one agent's program: (accepted, status, solution, iterations)."""
+        ref, u_ff, guess_q, guess_u, planes = prepared
+        layout, cols_q, cols_u = agent.layout, agent.cols_q, agent.cols_u
+        free = list(layout.free)
+        p = layout.parameters.pack(poses=guess_q, u_prev=self._u_applied[cols_u],
+                                   ref=ref[:, free], u_ff=u_ff[:, cols_u],
+                                   planes=planes[:, list(layout.bodies)])
+        start = agent.warm_start(guess_q[:, cols_q], guess_u[:, cols_u])
+        sol = layout.solver(start["x0"], p, layout.lbx, layout.ubx, layout.lbg, layout.ubg,
+                            start["lam_x0"], start["lam_g0"])
+        stats = layout.solver.stats()
+        ok = accepted(self.options, stats, sol, layout)
+        return ok, str(stats.get("return_status", "unknown")), sol, int(
+            stats.get("iter_count", 0))
+
+    def step(self, t: float, x) -> np.ndarray:
+        """Track speeds (2N,) [m/s] for the measured state ``x`` (6N,) at time ``t`` [s].
+
+        Never raises: a failed solve, or an error anywhere in the period, is a fallback of
+        the agents concerned (recorded in :attr:`log`).
+        """
+        opts = self.options
+        x = np.asarray(x, dtype=float)
+        if self._u_applied is None:  # first period: the tracks as they move now
+            self._u_applied = np.clip(self.kinematics.tracks_for(x[3::6], x[5::6]),
+                                      -opts.track_speed_max, opts.track_speed_max)
+        try:
+            prepared, failure = self._prepare(x), ""
+        except Exception as exc:
+            prepared, failure = None, f"error: {type(exc).__name__}: {exc}"
+        u = np.empty_like(self._u_applied)
+        elapsed, iterations, statuses, kinds, slack = 0.0, 0, [], [], 0.0
+        for agent in self._agents:
+            ok, status, sol = False, failure, None
+            if prepared is not None:
+                begin = time.perf_counter()
+                try:
+                    ok, status, sol, its = self._solve(agent, prepared)
+                    iterations += its
+                except Exception as exc:
+                    status = f"error: {type(exc).__name__}: {str(exc).splitlines()[0]}"
+                elapsed += time.perf_counter() - begin
+            statuses.append((status, ok))
+            if ok:
+                variables = agent.layout.variables
+                agent.plan_q = variables.view(sol["x"], "q").copy()
+                agent.plan_u = variables.view(sol["x"], "u").copy()
+                agent.plan_slack = variables.view(sol["x"], "slack").copy()
+                agent.lam_x, agent.lam_g, agent.age = sol["lam_x"], sol["lam_g"], 0
+                u[agent.cols_u] = agent.plan_u[0]
+                slack = max(slack, float(np.max(agent.plan_slack, initial=0.0)))
             else:
-                agent.w = self._shift(layout, agent.w, q[cols_q])
-            begin = time.perf_counter()
-            try:
-                sol = layout.solver(agent.w, p, layout.lbx, layout.ubx, layout.lbg,
-                                    layout.ubg, agent.lam_x, agent.lam_g)
-                stats = layout.solver.stats()
-                status = str(stats.get("return_status", "unknown"))
-                success = accepted(opts, stats, sol)
-                iterations += int(stats.get("iter_count", 0))
-            except RuntimeError as exc:  # a solver that throws: counted, never raised
-                status, success, sol = f"error: {str(exc).splitlines()[0]}", False, None
-            elapsed += time.perf_counter() - begin
-            statuses.append((status, success))
-            if not success:
-                ok = False
-                agent.w = agent.lam_x = agent.lam_g = None
-                continue
-            agent.w, agent.lam_x, agent.lam_g = sol["x"], sol["lam_x"], sol["lam_g"]
-            new_q[:, cols_q] = layout.variables.view(sol["x"], "q")
-            new_u[:, cols_u] = layout.variables.view(sol["x"], "u")
-            slack = max(slack, float(np.max(layout.variables.view(sol["x"], "slack"),
-                                            initial=0.0)))
-        fallback = ""
-        if ok:
-            self._plan_q, self._plan_u, self._plan_age = new_q, new_u, 0
-            u = new_u[0]
-        else:
-            u, fallback = self._fallback()
+                u[agent.cols_u], kind = self._fallback(agent)
+                kinds.append(kind)
+        if kinds:
+            self.fallbacks += 1
         u = np.clip(u, -opts.track_speed_max, opts.track_speed_max)
         self._u_applied = u
-        self.log.append(StepRecord(float(t), elapsed, iterations,
-                                   next((s for s, good in statuses if not good), statuses[0][0]),
-                                   fallback, slack))
+        self.log.append(StepRecord(
+            float(t), elapsed, iterations,
+            next((s for s, good in statuses if not good), statuses[0][0]),
+            "stop" if "stop" in kinds else (kinds[0] if kinds else ""), slack))
         return u
 
-    def _shift(self, layout: NlpLayout, w: np.ndarray, q0: np.ndarray) -> np.ndarray:
-        """The previous solution of one agent shifted by one period (its warm start)."""
-        shifted = w.copy()
-        for name in ("q", "u", "slack"):
-            block = layout.variables.view(shifted, name)
-            block[:-1] = block[1:].copy()
-        layout.variables.view(shifted, "q")[0] = q0
-        return shifted
-
-    def _fallback(self) -> tuple[np.ndarray, str]:
-        """Next input of the last good plan, else a ramp of every track to rest."""
-        self.fallbacks += 1
-        self._plan_age += 1
-        if self._plan_u is not None and self._plan_age < len(self._plan_u):
-            return self._plan_u[self._plan_age], "shifted_plan"
+    def _fallback(self, agent: _Agent) -> tuple[np.ndarray, str]:
+        """The agent's next input of its last good plan, else a ramp of its tracks to rest."""
+        agent.lam_x = agent.lam_g = None
+        if agent.plan_u is not None:
+            agent.age += 1
+            if agent.age < len(agent.plan_u):
+                return agent.plan_u[agent.age], "shifted_plan"
         rate = self.options.track_accel_max * self.options.period
-        return self._u_applied - np.clip(self._u_applied, -rate, rate), "stop"
+        previous = self._u_applied[agent.cols_u]
+        return previous - np.clip(previous, -rate, rate), "stop"
 
     # ------------------------------------------------------------------ reporting
     def statistics(self) -> dict:
@@ -317,5 +392,3 @@ class NMPC:
             "max_slack_m": float(max(r.max_slack for r in self.log)),
             "build_time_s": self.build_time_s,
         }
-
-

@@ -39,12 +39,17 @@ from chs_ocp.model import Model
 from chs_ocp.trim import TrimError, TrimOptions, trim
 
 __all__ = [
+    "IdentificationError",
     "KinematicParams",
     "geometry_function",
     "identify_kinematics",
     "kinematic_rates",
     "kinematic_step",
 ]
+
+
+class IdentificationError(ValueError):
+    """The model has no steady turn at the design point of the kinematics."""
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,11 @@ class KinematicParams:
         """Number of MBCs N."""
         return len(self.tread)
 
+    def subset(self, mbcs) -> KinematicParams:
+        """The coefficients of some MBCs (0-based indices, in that order)."""
+        return KinematicParams(*(tuple(getattr(self, f)[i] for i in mbcs)
+                                 for f in ("alpha", "chi", "icr_offset", "tread")))
+
     @classmethod
     def ideal(cls, model: Model) -> KinematicParams:
         """No slip: ``alpha = chi = 1``, ``icr_offset = 0`` (the textbook differential drive)."""
@@ -105,10 +115,40 @@ class KinematicParams:
         numpy.ndarray, shape (…, 2N)
             ``[VtR_1, VtL_1, VtR_2, …]`` [m/s].
         """
-        mean = np.asarray(speed, dtype=float) / np.array(self.alpha)
-        half = 0.5 * np.array(self.chi) * np.array(self.tread) * np.asarray(curvature) * (
-            np.asarray(speed, dtype=float))
+        speed = np.asarray(speed, dtype=float)
+        return self.tracks_for(speed, speed * np.asarray(curvature, dtype=float))
+
+    def tracks_for(self, forward, yaw_rate) -> np.ndarray:
+        """Track speeds (…, 2N) of a motion: the inverse of the ICR kinematics.
+
+        Parameters
+        ----------
+        forward : array_like, shape (…, N)
+            Forward speed ``v_x`` of each MBC [m/s].
+        yaw_rate : array_like, shape (…, N)
+            Yaw rate ``omega`` [rad/s].
+
+        Returns
+        -------
+        numpy.ndarray, shape (…, 2N)
+            ``[VtR_1, VtL_1, VtR_2, …]`` [m/s].
+        """
+        mean = np.asarray(forward, dtype=float) / np.array(self.alpha)
+        half = 0.5 * np.array(self.chi) * np.array(self.tread) * np.asarray(yaw_rate, float)
         return np.stack([mean + half, mean - half], axis=-1).reshape(*mean.shape[:-1], -1)
+
+    def sideslip(self, curvature) -> np.ndarray:
+        """Heading of the velocity relative to the body in steady motion on ``curvature``.
+
+        ``v_y = d omega`` makes the centre move at ``atan(d kappa)`` to the body axis, so an
+        MBC following a path of heading ``psi`` is headed ``psi - atan(d kappa)`` [rad].
+
+        Parameters
+        ----------
+        curvature : array_like, shape (…, N)
+            Path curvature at each MBC [1/m].
+        """
+        return np.arctan(np.array(self.icr_offset) * np.asarray(curvature, dtype=float))
 
 
 def identify_kinematics(model: Model, speed: float, radius: float) -> KinematicParams:
@@ -130,7 +170,7 @@ def identify_kinematics(model: Model, speed: float, radius: float) -> KinematicP
 
     Raises
     ------
-    ValueError
+    IdentificationError
         If the model has no steady turn at that speed and radius (the trim fails).
     """
     if not (math.isfinite(radius) and radius != 0.0):
@@ -138,8 +178,8 @@ def identify_kinematics(model: Model, speed: float, radius: float) -> KinematicP
     try:
         x, u = trim(model, speed, abs(radius), TrimOptions())
     except TrimError as exc:
-        raise ValueError(f"cannot identify the NMPC kinematics at {speed} m/s on a "
-                         f"{abs(radius)} m radius: {exc}") from exc
+        raise IdentificationError(f"cannot identify the NMPC kinematics at {speed} m/s on "
+                                  f"a {abs(radius)} m radius: {exc}") from exc
     state = np.asarray(x).reshape(model.n_mbc, 6)
     tracks = np.asarray(u).reshape(model.n_mbc, 2)
     tread = np.array([m.tread for m in model.params.mbcs])

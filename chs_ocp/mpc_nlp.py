@@ -5,7 +5,7 @@ predicted poses and track speeds of a set of *free* MBCs (all of them for the ce
 controller, one for each agent of the decentralized one); every other MBC's poses over the
 horizon are parameters (its neighbours' shared predictions). Multiple shooting on the
 kinematics of :mod:`chs_ocp.mpc_model` over ``K`` periods ``T_s``, stage-wise variables
-``[q_0, u_0, σ_0, q_1, u_1, σ_1, …, q_K, σ_K]`` (poses, track speeds, slacks).
+``[q_0, u_0, q_1, u_1, σ_1, …, q_K, σ_K]`` (poses, track speeds, slacks).
 
 Cost (a sum over the nodes ``k = 1..K``, the last weighted ``terminal`` times more)::
 
@@ -120,10 +120,11 @@ class NlpLayout(NamedTuple):
 
     Attributes
     ----------
-    solver : casadi.Function
-        ``nlpsol`` (inputs x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0).
+    solver : callable
+        The ``nlpsol`` behind the block order (:class:`_Reordered`): ``solver(x0, p, lbx,
+        ubx, lbg, ubg, lam_x0, lam_g0) -> dict`` of flat arrays, and ``stats()``.
     variables, parameters : Packer
-        Blocks ``q`` (K+1, 3F), ``u`` (K, 2F), ``slack`` (K+1, S) and ``poses``
+        Blocks ``q`` (K+1, 3F), ``u`` (K, 2F), ``slack`` (K, S) (nodes 1..K) and ``poses``
         (K+1, 3N), ``u_prev`` (2F), ``ref`` (K+1, F, 3), ``u_ff`` (K, 2F), ``planes``
         (K+1, B, M, 3).
     lbx, ubx, lbg, ubg : numpy.ndarray
@@ -134,9 +135,12 @@ class NlpLayout(NamedTuple):
         Bodies with clearance rows (indices into ``clearance_names``).
     links : tuple of int
         Pigs with dolly rows.
+    g_shift : numpy.ndarray of int
+        For every constraint row, the row of the same constraint one node later (itself at
+        the last node): ``lam_g[g_shift]`` shifts the multipliers with the plan.
     """
 
-    solver: ca.Function
+    solver: _Reordered
     variables: Packer
     parameters: Packer
     lbx: np.ndarray
@@ -146,11 +150,7 @@ class NlpLayout(NamedTuple):
     free: tuple[int, ...]
     bodies: tuple[int, ...]
     links: tuple[int, ...]
-
-
-def _subset(kin: KinematicParams, free: tuple[int, ...]) -> KinematicParams:
-    return KinematicParams(*(tuple(getattr(kin, f)[i] for i in free)
-                             for f in ("alpha", "chi", "icr_offset", "tread")))
+    g_shift: np.ndarray
 
 
 def build_nlp(
@@ -209,18 +209,18 @@ def build_nlp(
     bodies = tuple(free) + tuple(n + j for j in links)
     n_slack = 2 * len(links) + len(bodies)
     geometry = geometry_function(model)
-    step = kinematic_step(_subset(kin, free), period)
+    step = kinematic_step(kin.subset(free), period)
     dolly = params.dolly
     mid = 0.5 * (dolly.travel_min + dolly.travel_max)
 
     variables = Packer([("q", (k_hor + 1, 3 * nf)), ("u", (k_hor, 2 * nf)),
-                        ("slack", (k_hor + 1, n_slack))])
+                        ("slack", (k_hor, n_slack))])  # slack row k - 1: node k
     parameters = Packer([("poses", (k_hor + 1, 3 * n)), ("u_prev", (2 * nf,)),
                          ("ref", (k_hor + 1, nf, 3)), ("u_ff", (k_hor, 2 * nf)),
                          ("planes", (k_hor + 1, len(bodies), n_planes, 3))])
     q = [ca.SX.sym(f"q_{k}", 3 * nf) for k in range(k_hor + 1)]
     u = [ca.SX.sym(f"u_{k}", 2 * nf) for k in range(k_hor)]
-    slack = [ca.SX.sym(f"slack_{k}", n_slack) for k in range(k_hor + 1)]
+    slack = [None] + [ca.SX.sym(f"slack_{k}", n_slack) for k in range(1, k_hor + 1)]
     p = ca.SX.sym("p", parameters.size)
 
     def block(name: str, k: int) -> ca.SX:
@@ -232,25 +232,31 @@ def build_nlp(
     u_prev = p[parameters.offsets["u_prev"] : parameters.offsets["u_prev"] + 2 * nf]
     cost = 0.0
     g, lbg, ubg = [], [], []
+    row_keys: list[tuple[str, int, int]] = []  # (kind, node, index within kind and node)
+    counts: dict[tuple[str, int], int] = {}
 
-    def add(row, low, high) -> None:
+    def add(row, low, high, kind: str, k: int) -> None:
+        start = counts.get((kind, k), 0)
+        counts[(kind, k)] = start + row.numel()
+        row_keys.extend((kind, k, start + j) for j in range(row.numel()))
         g.append(row)
         lbg.extend([low] * row.numel())
         ubg.extend([high] * row.numel())
 
-    add(q[0] - ca.vertcat(*[block("poses", 0)[3 * i : 3 * i + 3] for i in free]), 0.0, 0.0)
+    add(q[0] - ca.vertcat(*[block("poses", 0)[3 * i : 3 * i + 3] for i in free]), 0.0, 0.0,
+        "initial", 0)
     rate = track_accel_max * period
     for k in range(k_hor + 1):
         if k < k_hor:
-            add(q[k + 1] - step(q[k], u[k]), 0.0, 0.0)
+            add(q[k + 1] - step(q[k], u[k]), 0.0, 0.0, "gap", k)
             previous = u_prev if k == 0 else u[k - 1]
-            add(u[k] - previous, -rate, rate)
+            add(u[k] - previous, -rate, rate, "rate", k)
             cost += weights.track * ca.sumsqr(u[k] - block("u_ff", k))
             cost += weights.rate * ca.sumsqr(u[k] - previous)
-        cost += weights.slack_linear * ca.sum1(slack[k])
-        cost += weights.slack_quadratic * ca.sumsqr(slack[k])
         if k == 0:
             continue
+        cost += weights.slack_linear * ca.sum1(slack[k])
+        cost += weights.slack_quadratic * ca.sumsqr(slack[k])
         factor = weights.terminal if k == k_hor else 1.0
         known = block("poses", k)
         full = ca.vertcat(*[q[k][3 * free.index(i) : 3 * free.index(i) + 3] if i in free
@@ -267,8 +273,9 @@ def build_nlp(
         e_d, corners = geometry(full)
         for r, j in enumerate(links):
             cost += weights.dolly * (e_d[j] - mid) ** 2
-            add(e_d[j] + slack[k][2 * r], dolly.travel_min + dolly_margin, ca.inf)
-            add(e_d[j] - slack[k][2 * r + 1], -ca.inf, dolly.travel_max - dolly_margin)
+            add(e_d[j] + slack[k][2 * r], dolly.travel_min + dolly_margin, ca.inf, "dolly", k)
+            add(e_d[j] - slack[k][2 * r + 1], -ca.inf, dolly.travel_max - dolly_margin,
+                "dolly", k)
         planes = block("planes", k)
         for r, b in enumerate(bodies):
             sigma = slack[k][2 * len(links) + r]
@@ -276,25 +283,26 @@ def build_nlp(
                 nx, ny, h = (planes[3 * (r * n_planes + m) + c] for c in range(3))
                 for c in range(4):
                     add(nx * corners[b, 2 * c] + ny * corners[b, 2 * c + 1] - h + sigma,
-                        margin, ca.inf)
+                        margin, ca.inf, "clearance", k)
 
-    w = ca.vertcat(*[ca.vertcat(q[k], u[k], slack[k]) for k in range(k_hor)],
-                   q[k_hor], slack[k_hor])
-    # The flat order above is stage-wise; the Packer views need the block order.
-    order = np.concatenate(
-        [np.concatenate([variables.offsets["q"] + 3 * nf * k + np.arange(3 * nf),
-                         variables.offsets["u"] + 2 * nf * k + np.arange(2 * nf),
-                         variables.offsets["slack"] + n_slack * k + np.arange(n_slack)])
-         for k in range(k_hor)]
-        + [variables.offsets["q"] + 3 * nf * k_hor + np.arange(3 * nf),
-           variables.offsets["slack"] + n_slack * k_hor + np.arange(n_slack)])
+    # Stage-wise order for the solver: (block, row) of every stage's pieces, in order.
+    stages = [[("q", k), ("u", k)] + ([("slack", k - 1)] if k else []) for k in range(k_hor)]
+    stages.append([("q", k_hor), ("slack", k_hor - 1)])
+    symbols = {"q": q, "u": u, "slack": slack[1:]}
+    w = ca.vertcat(*[symbols[name][row] for stage in stages for name, row in stage])
+    order = np.concatenate([variables.offsets[name] + row * variables.shapes[name][1]
+                            + np.arange(variables.shapes[name][1])
+                            for stage in stages for name, row in stage])
+    index = {key: r for r, key in enumerate(row_keys)}
+    g_shift = np.array([index.get((kind, k + 1, j), r)
+                        for r, (kind, k, j) in enumerate(row_keys)])
     nlp = {"x": w, "p": p, "f": cost, "g": ca.vertcat(*g)}
     nlp_solver = ca.nlpsol(f"nmpc_{'_'.join(str(i + 1) for i in free)}", solver, nlp,
                            solver_options)
     lower = variables.pack(q=-np.inf, u=-track_speed_max, slack=0.0)
     upper = variables.pack(q=np.inf, u=track_speed_max, slack=np.inf if soft else 0.0)
     return NlpLayout(_Reordered(nlp_solver, order), variables, parameters, lower, upper,
-                     np.array(lbg), np.array(ubg), tuple(free), bodies, links)
+                     np.array(lbg), np.array(ubg), tuple(free), bodies, links, g_shift)
 
 
 class _Reordered:

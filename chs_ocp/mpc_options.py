@@ -69,7 +69,7 @@ class MPCOptions:
     qp_solver : str
         QP solver of ``"sqp"`` and of the RTI: ``"osqp"``, ``"qpoases"``, ``"qrqp"``.
     rti : bool
-        Real-time iteration: one SQP step per period (implies ``"sqp"``).
+        Real-time iteration: one SQP step per period (sets ``solver`` to ``"sqp"``).
     max_iter : int
         Iteration limit of a full solve.
     soft : bool
@@ -107,24 +107,28 @@ class MPCOptions:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"MPCOptions.{name} must be a finite number > 0, got {value!r}")
-        for name in ("margin",):
+        for name in ("margin", "dolly_margin"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"MPCOptions.{name} must be a finite number >= 0, "
+            if value is not None and not (isinstance(value, int | float)
+                                          and math.isfinite(value) and value >= 0):
+                raise ValueError(f"MPCOptions.{name} must be a finite number >= 0 [m], "
                                  f"got {value!r}")
-        if self.dolly_margin is not None and not (0.0 <= self.dolly_margin < 10.0):
-            raise ValueError(f"MPCOptions.dolly_margin must be >= 0 [m], "
-                             f"got {self.dolly_margin!r}")
         for name in ("horizon", "n_planes", "max_iter"):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
                 raise ValueError(f"MPCOptions.{name} must be an integer >= 1, got {value!r}")
-        object.__setattr__(self, "structure", _choice("structure", self.structure,
-                                                      tuple(MPCStructure)))
-        object.__setattr__(self, "structure", MPCStructure(self.structure))
+        for name in ("rti", "soft"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"MPCOptions.{name} must be True or False, "
+                                 f"got {getattr(self, name)!r}")
+        object.__setattr__(self, "structure",
+                           MPCStructure(_choice("structure", self.structure,
+                                                tuple(MPCStructure))))
         _choice("solver", self.solver, _SOLVERS)
         _choice("qp_solver", self.qp_solver, _QP_SOLVERS)
         _choice("compile", self.compile, _COMPILE)
+        if self.rti:  # the real-time iteration is an SQP step: say so in the options
+            object.__setattr__(self, "solver", "sqp")
         if not isinstance(self.weights, MPCWeights):
             raise ValueError(f"MPCOptions.weights must be MPCWeights, got {self.weights!r}")
 
@@ -210,12 +214,27 @@ def solver_options(options: MPCOptions) -> tuple[str, dict]:
 _RTI_STATUSES = ("Solve_Succeeded", "Maximum_Iterations_Exceeded")
 """Statuses of a real-time iteration that took its one SQP step."""
 
+RTI_TOLERANCE = 0.05
+"""Largest violation of a bound or constraint row [m, m/s] accepted after one SQP step (the
+nonlinear rows are met to second order by a step from a good warm start; the output of a
+failed QP is far off)."""
 
-def accepted(options: MPCOptions, stats: dict, solution: dict) -> bool:
-    """Whether a solve's plan may be applied: finite, and converged (a full solve) or one
-    SQP step taken (the real-time iteration, which stops at its iteration limit by design)."""
-    if not all(np.all(np.isfinite(solution[k])) for k in ("x", "lam_g")):
+
+def accepted(options: MPCOptions, stats: dict, solution: dict, layout) -> bool:
+    """Whether a solve's plan may be applied.
+
+    A full solve must have converged. A real-time iteration stops at its iteration limit by
+    design, so its status says little (``sqpmethod`` reports the same status when its QP
+    failed): its step is accepted if it is finite and within :data:`RTI_TOLERANCE` of every
+    bound and constraint row of the program (``layout``, a :class:`chs_ocp.mpc_nlp.NlpLayout`).
+    """
+    if not all(np.all(np.isfinite(solution[k])) for k in ("x", "g", "lam_g")):
         return False
-    if options.rti:
-        return stats.get("return_status") in _RTI_STATUSES
-    return bool(stats.get("success", False))
+    if not options.rti:
+        return bool(stats.get("success", False))
+    if stats.get("return_status") not in _RTI_STATUSES:
+        return False
+    x, g = solution["x"], solution["g"]
+    violation = max(np.max(layout.lbx - x, initial=0.0), np.max(x - layout.ubx, initial=0.0),
+                    np.max(layout.lbg - g, initial=0.0), np.max(g - layout.ubg, initial=0.0))
+    return bool(violation <= RTI_TOLERANCE)

@@ -2,7 +2,7 @@
 
 Schema of ``[mpc]`` (SI units; every key optional except ``t_final``)::
 
-    [mpc]
+    [mpc]                       # the defaults are shown
     t_final = 150.0             # required: duration of the run [s]
     period = 0.2                # control period [s]
     horizon = 20                # prediction horizon [periods]
@@ -10,18 +10,19 @@ Schema of ``[mpc]`` (SI units; every key optional except ``t_final``)::
     structure = "centralized"   # or "decentralized" (one agent per MBC)
     solver = "ipopt"            # or "sqp" (sqpmethod)
     qp_solver = "osqp"          # QP solver of "sqp" and of the RTI: osqp | qpoases | qrqp
-    rti = false                 # real-time iteration: one SQP step per period
+    rti = false                 # real-time iteration: one SQP step per period (sqpmethod)
     max_iter = 50
     soft = true                 # slack-softened dolly and clearance constraints
-    compile = "auto"            # JIT with the system C compiler if any: auto | jit | none
+    compile = "none"            # "auto": JIT with the system C compiler if there is one;
+                                # "jit": require it
     track_speed_max = 1.0       # [m/s]
     track_accel_max = 0.5       # [m/s^2]
     margin = 0.1                # clearance kept from the pillars [m]
-    dolly_margin = 0.3          # distance kept from the dolly travel limits [m]
+    # dolly_margin = 0.3        # distance kept from the dolly travel limits [m]
                                 # (default: the model's end-zone width)
     n_planes = 2                # nearest obstacles per body with a clearance row
     obstacle_distance = 20.0    # obstacles farther from the path are ignored [m]
-    design_radius = 8.0         # turn radius of the kinematics' identification [m]
+    design_radius = 10.0        # turn radius of the kinematics' identification [m]
     initial_offset = 0.0        # lateral offset of every MBC at the start [m], left positive
     initial_heading_deg = 0.0   # heading error of every MBC at the start [deg]
 
@@ -53,6 +54,7 @@ from typing import Any
 
 from chs_ocp.closedloop import NoiseSpec, run_nmpc
 from chs_ocp.mpc import NMPC, MPCOptions
+from chs_ocp.mpc_model import IdentificationError
 from chs_ocp.mpc_nlp import MPCWeights
 from chs_ocp.pathfollow import offset_state
 from chs_ocp.results import Result
@@ -199,8 +201,13 @@ def run_mpc(scenario: Scenario, out_dir: str | os.PathLike | None = None,
                       math.radians(spec.initial_heading_deg))
     try:
         controller = NMPC(nominal, scenario.path, scenario.mine, spec.options)
-    except ValueError as exc:  # e.g. no steady turn at the design radius
+    except IdentificationError as exc:  # no steady turn at the design point
         raise scenario.error("mpc.design_radius", str(exc)) from exc
+    except ValueError as exc:  # an option that does not fit the model or the path
+        match = re.search(r"MPCOptions\.(\w+)", str(exc))
+        raise scenario.error(f"mpc.{match.group(1)}" if match else "mpc", str(exc)) from exc
+    except RuntimeError as exc:  # compile = "jit" without a working C compiler
+        raise scenario.error("mpc.compile", str(exc).splitlines()[0]) from exc
     result = run_nmpc(plant, controller, x0, spec.t_final, scenario.mine, spec.noise,
                       progress)
     result.metadata["mpc"] = {

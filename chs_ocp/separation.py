@@ -12,23 +12,44 @@ smooth in the poses and cheap (four affine-in-position rows per body and obstacl
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
-from chs_ocp.clearance import _edges
+from chs_ocp.clearance import polygon_edges
 
-__all__ = ["UNUSED_PLANE", "separating_planes"]
+__all__ = ["UNUSED_PLANE", "Obstacle", "obstacle", "separating_planes"]
 
 UNUSED_PLANE = (0.0, 0.0, -1.0e3)
 """A separating line that every point satisfies (``0 . c >= -1000``): an unused slot."""
 
 
-def _obstacle_data(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    normals, offsets = _edges(np.asarray(vertices, dtype=float))
-    return np.asarray(vertices, dtype=float), normals, offsets
+class Obstacle(NamedTuple):
+    """A convex obstacle with its edges (computed once).
+
+    Attributes
+    ----------
+    vertices : numpy.ndarray, shape (m, 2)
+        Counter-clockwise vertices [m].
+    normals : numpy.ndarray, shape (m, 2)
+        Outward unit edge normals.
+    offsets : numpy.ndarray, shape (m,)
+        ``normal . vertex`` of every edge [m].
+    """
+
+    vertices: np.ndarray
+    normals: np.ndarray
+    offsets: np.ndarray
 
 
-def separating_planes(corners: np.ndarray, obstacles: Sequence[np.ndarray],
+def obstacle(vertices) -> Obstacle:
+    """An :class:`Obstacle` from a convex counter-clockwise polygon (m, 2) [m]."""
+    v = np.asarray(vertices, dtype=float)
+    normals, offsets = polygon_edges(v)
+    return Obstacle(v, normals, offsets)
+
+
+def separating_planes(corners: np.ndarray, obstacles: Sequence[Obstacle],
                       n_planes: int) -> tuple[np.ndarray, np.ndarray]:
     """Separating lines between predicted bodies and their nearest convex obstacles.
 
@@ -41,8 +62,8 @@ def separating_planes(corners: np.ndarray, obstacles: Sequence[np.ndarray],
     ----------
     corners : numpy.ndarray, shape (K, B, 4, 2)
         Counter-clockwise body corners at the nodes [m].
-    obstacles : sequence of numpy.ndarray (m, 2)
-        Convex counter-clockwise obstacle polygons [m].
+    obstacles : sequence of Obstacle
+        The convex obstacles (:func:`obstacle`).
     n_planes : int
         Lines kept per body and node: those of the nearest obstacles (smallest gap); unused
         slots are ``(0, 0, -1000)``.
@@ -65,7 +86,7 @@ def separating_planes(corners: np.ndarray, obstacles: Sequence[np.ndarray],
     inward = np.stack([-edge[..., 1], edge[..., 0]], axis=-1)
     inward /= np.linalg.norm(inward, axis=-1, keepdims=True)  # (K, B, 4, 2)
     gaps, lines = [], []
-    for vertices, normals, offsets in map(_obstacle_data, obstacles):
+    for vertices, normals, offsets in obstacles:
         # obstacle normals: (K, B, E)
         gap_o = np.min(np.einsum("kbcd,ed->kbce", c, normals), axis=2) - offsets
         # body normals: axis a = inward normal of the body (from the obstacle to the body)

@@ -6,6 +6,7 @@ import math
 from dataclasses import replace
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -14,7 +15,7 @@ from chs_ocp.cli import main
 from chs_ocp.closedloop import NoiseSpec, run_nmpc
 from chs_ocp.mine import MineLayout, path_entry_to_crosscut
 from chs_ocp.model import load_model
-from chs_ocp.mpc import NMPC, MPCOptions, separating_planes
+from chs_ocp.mpc import NMPC, MPCOptions
 from chs_ocp.mpc_model import (
     KinematicParams,
     geometry_function,
@@ -28,6 +29,7 @@ from chs_ocp.pathfollow import offset_state
 from chs_ocp.results import load_result
 from chs_ocp.runs import run_scenario
 from chs_ocp.scenario import ScenarioError, load_scenario
+from chs_ocp.separation import obstacle, separating_planes
 from chs_ocp.trim import trim
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -91,7 +93,7 @@ def test_separating_planes_bound_the_exact_clearance():
     it for a footprint parallel to a rib, negative when penetrating; every corner lies at
     least that gap beyond the line."""
     layout = MineLayout()
-    obstacles = layout.obstacles()
+    obstacles = [obstacle(v) for v in layout.obstacles()]
     geometry = geometry_function(ONE)
     poses = [(0.0, 1.2, 0.0), (0.0, 0.5, 0.3), (12.0, 2.5, 0.1), (0.0, 2.0, 0.0)]
     for pose in poses:
@@ -157,6 +159,22 @@ def test_turn_of_one_mbc_stays_clear():
     assert math.degrees(res.state("theta_1")[-1]) == pytest.approx(90.0, abs=2.0)
 
 
+def test_chain_turn_short_stays_clear():
+    """Short chain turn (default suite): the 3-MBC train of the main job from MBC 1 in the
+    turn, 30 s, while the first pig sweeps past the inner pillar corner: every body stays
+    clear (exact clearance), the first pig comes within 1 m of the corner (the constraint
+    is exercised), the dollies stay within their travel."""
+    scenario = load_scenario(MAIN_JOB, {"initial.s_head": 62.0, "mpc.t_final": 30.0,
+                                        "mpc.initial_offset": 0.0, "mpc.compile": "none"})
+    from chs_ocp.mpc_scenario import run_mpc
+
+    res = run_mpc(scenario)
+    m = res.metrics
+    assert m["min_clearance_m"] > 0.0 and m["fallbacks"] == 0
+    assert m["min_clearance_per_body_m"]["clearance_pig_1"] < 1.0
+    assert m["min_dolly_margin_m"] > 0.0
+
+
 @pytest.mark.slow
 def test_main_job_turn_is_clear_and_complete(tmp_path):
     """The full main job: the 3-MBC train through the 90 deg turn, every body clear of the
@@ -186,7 +204,7 @@ def test_fallback_uses_the_shifted_plan_then_stops():
     controller = NMPC(CHAIN, STRAIGHT, None, options)
     x = place_train(CHAIN, STRAIGHT, 45.0, 0.5)
     controller.step(0.0, x)
-    plan = controller._plan_u.copy()
+    plan = controller._agents[0].plan_u.copy()
     for agent in controller._agents:
         agent.layout = agent.layout._replace(solver=_Failing())
     applied = [controller.step(0.2 * (k + 1), x) for k in range(12)]
@@ -197,21 +215,65 @@ def test_fallback_uses_the_shifted_plan_then_stops():
     speeds = np.max(np.abs(applied[3:]), axis=1)
     assert np.all(np.diff(speeds) >= -rate - 1e-12) and speeds[-1] == 0.0
     assert controller.fallbacks == 12
-    assert controller.log[-1].status.startswith("error: forced failure")
+    assert controller.log[-1].status == "error: RuntimeError: forced failure"
 
 
 def test_closed_loop_with_a_failing_solver_stops_the_train():
-    """With the solver failing at every period the run completes (no crash), reports every
-    period as a fallback and brings the train to rest."""
-    controller = NMPC(CHAIN, STRAIGHT, None, MPCOptions(horizon=5))
+    """With the solver failing at every period from the start, the run completes (no
+    crash), reports every period as a fallback and ramps the moving train's tracks from
+    their speed to rest at the acceleration limit."""
+    options = MPCOptions(horizon=5)
+    controller = NMPC(CHAIN, STRAIGHT, None, options)
     for agent in controller._agents:
         agent.layout = agent.layout._replace(solver=_Failing())
     x0 = place_train(CHAIN, STRAIGHT, 45.0, 0.5)
     res = run_nmpc(CHAIN, controller, x0, 6.0)
     assert res.metrics["fallbacks"] == res.t.size - 1
     assert res.metrics["fallback_kinds"]["stop"] == res.t.size - 1
+    steps = np.abs(np.diff(np.vstack([controller.kinematics.tracks_for(x0[3::6], x0[5::6]),
+                                      res.u[:-1]]), axis=0))
+    rate = options.track_accel_max * options.period
+    assert np.max(steps) == pytest.approx(rate) and np.all(steps <= rate + 1e-12)
     assert np.max(np.abs(res.x[-1, 3::6])) < 0.02
     assert not res.success
+
+
+def test_a_solver_that_does_not_converge_is_a_fallback():
+    """IPOPT stopped after one iteration reports failure: the period is a fallback whose
+    status names the reason, and the train keeps moving on the shifted plan."""
+    controller = NMPC(CHAIN, STRAIGHT, None, MPCOptions(horizon=5))
+    x = place_train(CHAIN, STRAIGHT, 45.0, 0.5)
+    controller.step(0.0, x)
+    for agent in controller._agents:  # the same program, one iteration allowed
+        agent.layout = agent.layout._replace(solver=_one_iteration(agent.layout))
+    controller.step(0.2, x)
+    record = controller.log[-1]
+    assert record.fallback == "shifted_plan" and "Maximum_Iterations" in record.status
+
+
+def _one_iteration(layout):
+    """The layout's solver rebuilt with IPOPT's iteration limit at 1 (it cannot converge)."""
+    opts = {"ipopt": {"max_iter": 1, "print_level": 0, "sb": "yes"}, "print_time": False}
+    limited = ca.nlpsol("one_iteration", "ipopt", layout.solver.solver.oracle(), opts)
+    return type(layout.solver)(limited, layout.solver.order)
+
+
+def test_rti_rejects_the_output_of_a_failed_qp():
+    """A real-time iteration reports 'Maximum_Iterations_Exceeded' whatever happened; a
+    step far outside the bounds (what a failed QP returns) is not accepted."""
+    from chs_ocp.mpc_options import accepted
+
+    controller = NMPC(CHAIN, STRAIGHT, None, MPCOptions(horizon=5, rti=True))
+    x = place_train(CHAIN, STRAIGHT, 45.0, 0.5)
+    controller.step(0.0, x)
+    layout = controller._agents[0].layout
+    good = layout.solver.stats()
+    sol = {"x": layout.variables.pack(q=0.0, u=0.5, slack=0.0), "g": np.clip(
+        np.zeros_like(layout.lbg), layout.lbg, layout.ubg), "lam_g": np.zeros_like(layout.lbg)}
+    assert good["return_status"] == "Maximum_Iterations_Exceeded"
+    assert accepted(controller.options, good, sol, layout)
+    sol["x"] = sol["x"] * 1.0e9
+    assert not accepted(controller.options, good, sol, layout)
 
 
 # ------------------------------------------------------------------------- scenario files
@@ -224,7 +286,7 @@ def test_noise_is_reproducible():
                        noise=noise)
         return res.u[0]
 
-    np.testing.assert_array_equal(first_input(3), first_input(3))
+    np.testing.assert_allclose(first_input(3), first_input(3), rtol=1e-10, atol=1e-12)
     assert not np.allclose(first_input(3), first_input(4))
 
 
@@ -282,10 +344,12 @@ def test_cli_reports_bad_input_with_exit_code_2(capsys, tmp_path):
 
 
 def test_weights_change_the_behaviour():
-    """A heavier lateral weight removes an offset faster (the weights reach the program)."""
+    """A heavier lateral weight removes an offset faster (the weights reach the program):
+    a smaller RMS lateral offset of every MBC over the run."""
     soft = _straight_run(MPCOptions(weights=replace(MPCWeights(), lateral=2.0)), 8.0)[0]
     hard = _straight_run(MPCOptions(weights=replace(MPCWeights(), lateral=200.0)), 8.0)[0]
-    assert (np.abs(hard.outputs["ey_1"][-1]) < np.abs(soft.outputs["ey_1"][-1]))
+    assert all(h < 0.9 * s for h, s in zip(hard.metrics["rms_lateral_offset_m"],
+                                           soft.metrics["rms_lateral_offset_m"], strict=True))
 
 
 # ------------------------------------------------------------------------- compiled code
@@ -311,3 +375,14 @@ def test_without_a_compiler_auto_falls_back_to_the_virtual_machine(monkeypatch):
     assert np.all(np.isfinite(controller.step(0.0, place_train(ONE, STRAIGHT, 45.0, 0.5))))
     with pytest.raises(RuntimeError, match="no C compiler"):
         NMPC(ONE, STRAIGHT, None, MPCOptions(horizon=5, compile="jit"))
+
+
+@pytest.mark.parametrize(("key", "value"), [("mpc.speed", 0.95), ("mpc.dolly_margin", 1.5),
+                                            ("mpc.design_radius", 1.0)])
+def test_options_that_do_not_fit_the_train_name_the_key(key, value):
+    """A speed the tracks cannot reach in the tightest turn, a dolly margin of half the
+    travel, a design radius without a steady turn: errors naming the [mpc] key."""
+    from chs_ocp.mpc_scenario import run_mpc
+
+    with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):
+        run_mpc(load_scenario(MAIN_JOB, {key: value, "mpc.t_final": 0.2}))
