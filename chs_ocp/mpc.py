@@ -37,6 +37,8 @@ virtual machine, with a warning, when none does or compilation fails; ``"jit"`` 
 
 from __future__ import annotations
 
+import contextlib
+import tempfile
 import time
 import warnings
 from collections.abc import Sequence
@@ -226,9 +228,11 @@ class NMPC:
                       dolly_margin=dolly_margin, weights=opts.weights, soft=opts.soft,
                       solver=plugin)
         if compiled:
-            try:
-                return build_nlp(self.model, self.kinematics, free,
-                                 solver_options={**solver_opts, **compiled}, **kwargs)
+            try:  # CasADi writes the generated C next to the working directory: keep it apart
+                with tempfile.TemporaryDirectory(prefix="chs_ocp_jit_") as scratch, \
+                        contextlib.chdir(scratch):
+                    return build_nlp(self.model, self.kinematics, free,
+                                     solver_options={**solver_opts, **compiled}, **kwargs)
             except RuntimeError as exc:
                 if opts.compile == "jit":
                     raise

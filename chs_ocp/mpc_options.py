@@ -10,9 +10,7 @@ when one exists; :func:`accepted` decides whether a solve's result may be applie
 from __future__ import annotations
 
 import math
-import os
 import shutil
-import tempfile
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -181,10 +179,8 @@ def compile_options(mode: str) -> dict:
                       RuntimeWarning, stacklevel=3)
         return {}
     return {"jit": True, "compiler": "shell",
-            "jit_options": {"compiler": compiler, "flags": ["-O1"], "verbose": False,
-                            "directory": os.path.join(tempfile.gettempdir(), "")},
-            "jit_name": "chs_ocp_nmpc",
-            "jit_temp_suffix": True}  # unique files outside the working directory
+            "jit_options": {"compiler": compiler, "flags": ["-O1"], "verbose": False},
+            "jit_name": "chs_ocp_nmpc", "jit_temp_suffix": True}
 
 
 def solver_options(options: MPCOptions) -> tuple[str, dict]:
