@@ -38,6 +38,7 @@ virtual machine, with a warning, when none does or compilation fails; ``"jit"`` 
 from __future__ import annotations
 
 import contextlib
+import functools
 import tempfile
 import time
 import warnings
@@ -75,6 +76,12 @@ __all__ = [
     "StepRecord",
     "separating_planes",
 ]
+
+@functools.cache
+def _scratch_directory() -> str:
+    """A private directory of this process for the JIT's files (CasADi removes them)."""
+    return tempfile.mkdtemp(prefix="chs_ocp_jit_")
+
 
 def _advance(rows: np.ndarray, k: int) -> np.ndarray:
     """``rows`` advanced by ``k >= 1`` rows (the last row repeated at the end)."""
@@ -228,9 +235,8 @@ class NMPC:
                       dolly_margin=dolly_margin, weights=opts.weights, soft=opts.soft,
                       solver=plugin)
         if compiled:
-            try:  # CasADi writes the generated C next to the working directory: keep it apart
-                with tempfile.TemporaryDirectory(prefix="chs_ocp_jit_") as scratch, \
-                        contextlib.chdir(scratch):
+            try:  # CasADi writes the generated C into the working directory: keep it apart
+                with contextlib.chdir(_scratch_directory()):
                     return build_nlp(self.model, self.kinematics, free,
                                      solver_options={**solver_opts, **compiled}, **kwargs)
             except RuntimeError as exc:

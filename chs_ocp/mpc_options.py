@@ -184,8 +184,11 @@ def compile_options(mode: str) -> dict:
 
 
 def solver_options(options: MPCOptions) -> tuple[str, dict]:
-    quiet_qp = {"osqp": {"osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
-                                  "max_iter": 4000, "polish": True},
+    # OSQP: the real-time iteration's QP is one step of an iteration that continues next
+    # period, so 1e-4 suffices (and halves its time); a full SQP solve wants 1e-6 and polish.
+    tol = 1e-4 if options.rti else 1e-6
+    quiet_qp = {"osqp": {"osqp": {"verbose": False, "eps_abs": tol, "eps_rel": tol,
+                                  "max_iter": 4000, "polish": not options.rti},
                          "error_on_fail": False},
                 "qpoases": {"printLevel": "none", "error_on_fail": False, "sparse": True},
                 "qrqp": {"print_iter": False, "print_header": False, "print_info": False,
