@@ -68,6 +68,7 @@ from chs_ocp.mpc_options import (
 from chs_ocp.path import Path
 from chs_ocp.pathfollow import PathTracker
 from chs_ocp.separation import obstacle, separating_planes
+from chs_ocp.simulate import InterruptWatch
 
 __all__ = [
     "NMPC",
@@ -316,8 +317,15 @@ class NMPC:
                                    ref=ref[:, free], u_ff=u_ff[:, cols_u],
                                    planes=planes[:, list(layout.bodies)])
         start = agent.warm_start(guess_q[:, cols_q], guess_u[:, cols_u])
-        sol = layout.solver(start["x0"], p, layout.lbx, layout.ubx, layout.lbg, layout.ubg,
-                            start["lam_x0"], start["lam_g0"])
+        with InterruptWatch() as interrupt:
+            try:
+                sol = layout.solver(start["x0"], p, layout.lbx, layout.ubx, layout.lbg,
+                                    layout.ubg, start["lam_x0"], start["lam_g0"])
+            except RuntimeError:
+                if not interrupt.seen:
+                    raise
+        if interrupt.seen:  # Ctrl-C inside the solver: stop the run, not a fallback
+            raise KeyboardInterrupt
         stats = layout.solver.stats()
         ok = accepted(self.options, stats, sol, layout)
         return ok, str(stats.get("return_status", "unknown")), sol, int(

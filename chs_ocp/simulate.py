@@ -46,6 +46,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -246,6 +248,7 @@ def simulate(
     substeps = _substeps(meth, float(step), opts, model.dynamics(), x_init, u_first)
     integ = _build_integrator(model.dynamics(), meth, substeps, opts)
     wall_start += time.perf_counter() - tic  # building is not part of the time loop
+    interrupt = InterruptWatch()
     try:
         for k in range(n_steps):
             t0, t1 = float(grid[k]), float(grid[k + 1])
@@ -262,8 +265,11 @@ def simulate(
                 break
             tic = time.perf_counter()
             try:
-                xf = integ(x0=xs[-1], u=u, p=t1 - t0)["xf"]
+                with interrupt:
+                    xf = integ(x0=xs[-1], u=u, p=t1 - t0)["xf"]
             except RuntimeError as err:
+                if interrupt.seen:  # Ctrl-C inside the integrator: CasADi reports a failure
+                    raise KeyboardInterrupt from err
                 stop_reason, solver_error = "solver_failure", str(err)
                 message = (
                     f"{meth.value} failed on the interval [{t0:.6g}, {t1:.6g}] s: "
@@ -336,6 +342,32 @@ def simulate(
         metadata=metadata,
         kind="simulation",
     )
+
+
+class InterruptWatch:
+    """Notes a Ctrl-C (SIGINT) during a CasADi call, which CasADi turns into a solver error.
+
+    A context manager: inside it (main thread only) SIGINT sets :attr:`seen` and raises
+    ``KeyboardInterrupt`` as usual.
+    """
+
+    def __init__(self) -> None:
+        self.seen = False
+        self._previous: Any = None
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.seen = True
+        raise KeyboardInterrupt
+
+    def __enter__(self) -> InterruptWatch:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
 
 
 def _parse_method(method: Method | str | None) -> Method:
