@@ -159,13 +159,17 @@ def test_turn_of_one_mbc_stays_clear():
     assert math.degrees(res.state("theta_1")[-1]) == pytest.approx(90.0, abs=2.0)
 
 
-def test_chain_turn_short_stays_clear():
+@pytest.mark.parametrize("controller", [{}, {"mpc.rti": True},
+                                        {"mpc.structure": "decentralized"}],
+                         ids=["centralized", "rti", "decentralized"])
+def test_chain_turn_short_stays_clear(controller):
     """Short chain turn (default suite): the 3-MBC train of the main job from MBC 1 in the
     turn, 30 s, while the first pig sweeps past the inner pillar corner: every body stays
     clear (exact clearance), the first pig comes within 1 m of the corner (the constraint
-    is exercised), the dollies stay within their travel."""
+    is exercised), the dollies stay within their travel; for every controller structure."""
     scenario = load_scenario(MAIN_JOB, {"initial.s_head": 62.0, "mpc.t_final": 30.0,
-                                        "mpc.initial_offset": 0.0, "mpc.compile": "none"})
+                                        "mpc.initial_offset": 0.0, "mpc.compile": "none",
+                                        **controller})
     from chs_ocp.mpc_scenario import run_mpc
 
     res = run_mpc(scenario)
