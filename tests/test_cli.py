@@ -120,14 +120,15 @@ def test_usage_errors_exit_2(capsys):
     assert main(["--help"]) == EXIT_OK
 
 
-def test_run_kinds_not_implemented_exit_2(tmp_path, capsys):
+def test_run_mpc_without_an_mpc_table_exit_2(tmp_path, capsys):
     text = (PROBLEMS / "mbc_turn.toml").read_text().replace('run = "simulate"', 'run = "mpc"')
     model = (ROOT / "models" / "mbc_coal_dust.toml").as_posix()
     text = text.replace('model = "../models/mbc_coal_dust.toml"', f'model = "{model}"')
     path = tmp_path / "mpc.toml"
     path.write_text(text)
     assert main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == EXIT_BAD_INPUT
-    assert "not implemented yet" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "mpc" in err and "required when run = 'mpc'" in err
     assert not (tmp_path / "out").exists()
 
 

@@ -53,6 +53,11 @@ def test_shipped_scenarios_load_and_fit_their_models(path):
 
         assert ocp_spec(scenario).problem in ("turn", "straight_run", "tracking")
         return
+    if scenario.run is RunKind.MPC:
+        from chs_ocp.mpc_scenario import mpc_spec
+
+        assert mpc_spec(scenario).t_final > 0
+        return
     assert scenario.run is RunKind.SIMULATE
     sim = scenario.simulate
     u = scenario.controls_array(sim.dt, sim.t_final, model.nu)
