@@ -12,7 +12,8 @@ full nonlinear plant, run one after the other on the same machine:
   above the model file's (the controller keeps the nominal values).
 
 Solve times are per control period (all agents of the period, summed: the sequential cost on
-one core); median, 95th percentile and maximum over the run. Targets (DESIGN.md, issue 5):
+one core); median, 95th percentile and maximum over the run; the whole step adds the reference,
+the separating lines and the bookkeeping. Targets (DESIGN.md, issue 5):
 centralized median <= 20 ms and max <= 100 ms, RTI median <= 5 ms, every body clear of the
 pillars with nominal terrain and with +-30% mismatch.
 
@@ -43,6 +44,7 @@ COLUMNS = (
     common.Column("median_ms", "median [ms]", ".2f"),
     common.Column("p95_ms", "p95 [ms]", ".2f"),
     common.Column("max_ms", "max [ms]", ".1f"),
+    common.Column("step_median_ms", "whole step median [ms]", ".2f"),
     common.Column("median_iterations", "median iter.", ".0f"),
     common.Column("fallbacks", "fallbacks", "d"),
     common.Column("build_s", "build [s]", ".1f"),
@@ -78,6 +80,7 @@ def run(controller: str, compile_mode: str, plant: dict[str, float],
         "min_dolly_margin_m": m["min_dolly_margin_m"],
         "median_ms": 1e3 * m["solve_time_s"]["median"],
         "p95_ms": 1e3 * m["solve_time_s"]["p95"], "max_ms": 1e3 * m["solve_time_s"]["max"],
+        "step_median_ms": 1e3 * m["step_time_s"]["median"],
         "median_iterations": m["iterations"]["median"], "fallbacks": m["fallbacks"],
         "build_s": m["build_time_s"], "message": res.message,
     }

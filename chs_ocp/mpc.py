@@ -338,6 +338,7 @@ class NMPC:
         the agents concerned (recorded in :attr:`log`).
         """
         opts = self.options
+        step_start = time.perf_counter()
         x = np.asarray(x, dtype=float)
         if self._u_applied is None:  # first period: the tracks as they move now
             self._u_applied = np.clip(self.kinematics.tracks_for(x[3::6], x[5::6]),
@@ -377,7 +378,8 @@ class NMPC:
         self.log.append(StepRecord(
             float(t), elapsed, iterations,
             next((s for s, good in statuses if not good), statuses[0][0]),
-            "stop" if "stop" in kinds else (kinds[0] if kinds else ""), slack))
+            "stop" if "stop" in kinds else (kinds[0] if kinds else ""), slack,
+            time.perf_counter() - step_start))
         return u
 
     def _fallback(self, agent: _Agent) -> tuple[np.ndarray, str]:
@@ -394,14 +396,18 @@ class NMPC:
     # ------------------------------------------------------------------ reporting
     def statistics(self) -> dict:
         """Solve-time percentiles, iterations and fallbacks over the run so far."""
-        times = np.array([r.solve_time_s for r in self.log])
-        if not times.size:
+        if not self.log:
             return {"steps": 0, "fallbacks": self.fallbacks}
+
+        def spread(values) -> dict:
+            v = np.asarray(values, dtype=float)
+            return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)),
+                    "max": float(np.max(v)), "mean": float(np.mean(v))}
+
         return {
             "steps": len(self.log),
-            "solve_time_s": {"median": float(np.median(times)),
-                             "p95": float(np.percentile(times, 95)),
-                             "max": float(np.max(times)), "mean": float(np.mean(times))},
+            "solve_time_s": spread([r.solve_time_s for r in self.log]),
+            "step_time_s": spread([r.step_time_s for r in self.log]),
             "iterations": {"median": float(np.median([r.iterations for r in self.log])),
                            "max": int(max(r.iterations for r in self.log))},
             "fallbacks": self.fallbacks,

@@ -147,15 +147,18 @@ class StepRecord:
     t : float
         Time [s].
     solve_time_s : float
-        Wall time of the solves of the period (all agents) [s].
+        Wall time of the solves of the period (all agents: packing, warm start, solver) [s].
     iterations : int
         Solver iterations (summed over agents).
     status : str
-        Solver return status (the worst agent's).
+        Solver return status: the first failing agent's, else the first agent's.
     fallback : str
-        ``""`` (the plan was applied), ``"shifted_plan"`` or ``"stop"``.
+        ``""`` (every plan was applied), ``"shifted_plan"`` or ``"stop"`` (some agent's
+        fallback; ``"stop"`` if any agent stopped).
     max_slack : float
-        Largest constraint slack of the applied plan [m].
+        Largest constraint slack of the plans accepted in the period [m].
+    step_time_s : float
+        Wall time of the whole period's work: reference, separating lines, solves [s].
     """
 
     t: float
@@ -164,6 +167,7 @@ class StepRecord:
     status: str
     fallback: str
     max_slack: float
+    step_time_s: float = math.nan
 
 
 def compile_options(mode: str) -> dict:

@@ -294,6 +294,11 @@ class Path:
         return tuple(v.reshape(s.shape) for v in (xy[:, 0], xy[:, 1], heading, kappa))
 
     @functools.cached_property
+    def _grid_points(self) -> np.ndarray:
+        """Positions (G, 2) of the points of :attr:`grid` [m] (computed once)."""
+        return np.stack(self.point(self.grid)[:2], axis=-1)
+
+    @functools.cached_property
     def grid(self) -> np.ndarray:
         """Arc-length grid of the splines, ``[-extension, length + extension]``, (G,) [m]."""
         span = self.length + 2.0 * self.extension
@@ -362,8 +367,7 @@ class Path:
         """
         px, py = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
         shape, points = px.shape, np.stack([px.ravel(), py.ravel()], axis=-1)
-        grid = self.grid
-        xy = np.stack(self.point(grid)[:2], axis=-1)
+        grid, xy = self.grid, self._grid_points
         guess = None if s_guess is None else np.broadcast_to(s_guess, shape).ravel()
         nearest = np.empty(len(points), dtype=int)
         for lo in range(0, len(points), _CHUNK):

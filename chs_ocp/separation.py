@@ -85,28 +85,41 @@ def separating_planes(corners: np.ndarray, obstacles: Sequence[Obstacle],
     edge = np.roll(c, -1, axis=2) - c
     inward = np.stack([-edge[..., 1], edge[..., 0]], axis=-1)
     inward /= np.linalg.norm(inward, axis=-1, keepdims=True)  # (K, B, 4, 2)
-    gaps, lines = [], []
-    for vertices, normals, offsets in obstacles:
-        # obstacle normals: (K, B, E)
-        gap_o = np.min(np.einsum("kbcd,ed->kbce", c, normals), axis=2) - offsets
-        # body normals: axis a = inward normal of the body (from the obstacle to the body)
-        h_b = np.max(np.einsum("kbad,vd->kbav", inward, vertices), axis=-1)
-        gap_b = np.min(np.einsum("kbad,kbcd->kbac", inward, c), axis=-1) - h_b
-        axes = np.concatenate([np.broadcast_to(normals, (*shape, *normals.shape)), inward],
-                              axis=2)
-        heights = np.concatenate([np.broadcast_to(offsets, (*shape, offsets.size)), h_b],
-                                 axis=2)
-        all_gaps = np.concatenate([gap_o, gap_b], axis=2)
-        best = np.argmax(all_gaps, axis=2)[..., None]
-        gaps.append(np.take_along_axis(all_gaps, best, axis=2)[..., 0])
-        lines.append(np.concatenate(
-            [np.take_along_axis(axes, best[..., None], axis=2)[:, :, 0],
-             np.take_along_axis(heights, best, axis=2)], axis=-1))
-    gaps_all = np.stack(gaps, axis=-1)  # (K, B, O)
-    lines_all = np.stack(lines, axis=2)  # (K, B, O, 3)
+    by_size: dict[int, list[Obstacle]] = {}
+    for item in obstacles:
+        by_size.setdefault(len(item.vertices), []).append(item)
+    results = [_best_lines(c, inward, group) for group in by_size.values()]
+    gaps_all = np.concatenate([g for g, _ in results], axis=2)  # (K, B, O)
+    lines_all = np.concatenate([line for _, line in results], axis=2)  # (K, B, O, 3)
     nearest = np.argsort(gaps_all, axis=-1)[..., :n_planes]
     chosen = np.take_along_axis(lines_all, nearest[..., None], axis=2)
     planes[:, :, : chosen.shape[2]] = chosen
     return planes, np.min(gaps_all, axis=-1)
 
 
+
+
+def _best_lines(c: np.ndarray, inward: np.ndarray,
+                group: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray]:
+    """Largest SAT gap and its line for obstacles of one vertex count (vectorized over them).
+
+    Returns gaps (K, B, O) and lines (K, B, O, 3).
+    """
+    vertices = np.stack([o.vertices for o in group])  # (O, m, 2)
+    normals = np.stack([o.normals for o in group])  # (O, m, 2)
+    offsets = np.stack([o.offsets for o in group])  # (O, m)
+    k, b = c.shape[:2]
+    o, m = offsets.shape
+    # obstacle normals: body corners beyond each obstacle edge
+    gap_o = np.min(np.einsum("kbcd,oed->kboce", c, normals), axis=3) - offsets
+    # body normals (inward, from the obstacle towards the body): obstacle's extent along them
+    h_b = np.max(np.einsum("kbad,ovd->kboav", inward, vertices), axis=-1)  # (K, B, O, 4)
+    gap_b = np.min(np.einsum("kbad,kbcd->kbac", inward, c), axis=-1)[:, :, None, :] - h_b
+    gaps = np.concatenate([gap_o, gap_b], axis=3)  # (K, B, O, m + 4)
+    axes = np.concatenate([np.broadcast_to(normals, (k, b, o, m, 2)),
+                           np.broadcast_to(inward[:, :, None], (k, b, o, 4, 2))], axis=3)
+    heights = np.concatenate([np.broadcast_to(offsets, (k, b, o, m)), h_b], axis=3)
+    best = np.argmax(gaps, axis=3)[..., None]  # (K, B, O, 1)
+    line = np.concatenate([np.take_along_axis(axes, best[..., None], axis=3)[:, :, :, 0],
+                           np.take_along_axis(heights, best, axis=3)], axis=-1)
+    return np.take_along_axis(gaps, best, axis=3)[..., 0], line
