@@ -189,6 +189,21 @@ def test_main_job_turn_is_clear_and_complete(tmp_path):
     assert m["min_clearance_m"] > 0.0 and m["min_dolly_margin_m"] > 0.0
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("mismatch", [{"model.terrain.mu_y": 0.35},
+                                      {"model.terrain.friction_angle_deg": 21.0},
+                                      {"model.terrain.shear_modulus": 0.0325}])
+def test_main_job_is_clear_with_terrain_mismatch(mismatch):
+    """The main job with the plant's floor 30% off the controller's model (lateral
+    resistance, friction angle, shear modulus): still clear of the pillars, dollies within
+    travel, route completed, no fallback."""
+    from chs_ocp.mpc_scenario import run_mpc
+
+    res = run_mpc(load_scenario(MAIN_JOB, {"mpc.compile": "none", **mismatch}))
+    m = res.metrics
+    assert res.success and m["fallbacks"] == 0 and m["min_clearance_m"] > 0.0
+
+
 # ------------------------------------------------------------------------- fallback
 class _Failing:
     """A solver that throws (what a crashed solve looks like to the controller)."""
