@@ -15,7 +15,8 @@ The problem is stated in continuous time on ``[0, T]``:
 :func:`solve` transcribes it with a strategy of :mod:`chs_ocp.transcription` and solves it with
 IPOPT (default) or fatrop through ``casadi.Opti``; the result is a :class:`chs_ocp.results.Result`
 of kind ``"ocp"`` with the solution on the grid, solver statistics and, when it fails, a report
-of the violated constraints by name.
+of the violated constraints by name. :func:`replay` re-simulates a solution's track speeds and
+measures how well the simulator reproduces it.
 """
 
 from __future__ import annotations
@@ -29,9 +30,14 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
+from chs_ocp import mbc, smooth
+from chs_ocp.clearance import exact_clearances
+from chs_ocp.mine import MineLayout
 from chs_ocp.model import Model
+from chs_ocp.params import GRAVITY
 from chs_ocp.results import Result
-from chs_ocp.transcription import MultipleShooting, Transcription
+from chs_ocp.simulate import simulate
+from chs_ocp.transcription import Dynamics, MultipleShooting, SemiExplicitDAE, Transcription
 
 #: Largest lateral offset of a pin in its dolly's frame, as a fraction of the pig length, at
 #: every node (the loop closure has no solution at 1).
@@ -91,9 +97,10 @@ class Objective:
     acceleration : float
         Weight of the squared track accelerations [s^3/m^2] (regularization).
     terms : tuple of (casadi.Function, numpy.ndarray or None)
-        Extra integrands, integrated over time: ``l(x, u)`` or, with data, ``l(x, u, p_k)``
-        where column ``k`` of the data array (shape ``(n_p, intervals)``) is the parameter of
-        interval ``k`` (e.g. a reference point of a path-tracking problem).
+        Extra integrands, integrated over time by the trapezoidal rule on the grid: ``l(x, u)``
+        or, with data, ``l(x, u, p_k)`` where column ``k`` of the data array (shape
+        ``(n_p, intervals + 1)``) is the parameter at node ``k`` (e.g. a reference point of a
+        path-tracking problem).
     """
 
     time: float = 1.0
@@ -115,6 +122,9 @@ class SolverOptions:
         Convergence tolerance.
     verbose : bool
         Print the solver's iteration log.
+    expand : bool
+        Expand the NLP into one SX graph before solving (fast evaluation of small models; for
+        the train the graph and its Hessian take long to build).
     raw : dict
         Escape hatch: solver-specific options passed on unchanged.
     """
@@ -123,6 +133,7 @@ class SolverOptions:
     max_iter: int = 1000
     tol: float = 1e-6
     verbose: bool = False
+    expand: bool = True
     raw: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -135,11 +146,11 @@ class SolverOptions:
             solver = {"max_iter": self.max_iter, "tol": self.tol,
                       "print_level": 5 if self.verbose else 0, "sb": "yes",
                       "mu_strategy": "adaptive"}
-            plugin = {"expand": True, "print_time": self.verbose}
+            plugin = {"expand": self.expand, "print_time": self.verbose}
         else:
             solver = {"max_iter": self.max_iter, "tol": self.tol,
                       "print_level": 10 if self.verbose else 0}
-            plugin = {"expand": True, "print_time": self.verbose,
+            plugin = {"expand": self.expand, "print_time": self.verbose,
                       "structure_detection": "auto", "debug": False}
         solver.update(self.raw)
         return plugin, solver
@@ -172,6 +183,9 @@ class OCP:
         Imposed on the final state and track speeds.
     dolly_limits : bool
         Impose the hard dolly travel limits at every node.
+    dolly_margin : float
+        Distance every dolly keeps from its travel limits [m] (e.g. the end-zone width: an
+        optimum that rides a dolly on a limit stops any re-simulation at the first error).
     """
 
     model: Model
@@ -184,6 +198,7 @@ class OCP:
     path_constraints: tuple[Constraint, ...] = ()
     terminal: tuple[Constraint, ...] = ()
     dolly_limits: bool = True
+    dolly_margin: float = 0.0
 
     def __post_init__(self) -> None:
         nx, nu = self.model.nx, self.model.nu
@@ -200,6 +215,10 @@ class OCP:
             raise ValueError(f"OCP.x0 is not a valid state: {problem}")
         if self.final_time is not None and not self.final_time > 0:
             raise ValueError(f"OCP.final_time must be > 0 or None, got {self.final_time!r}")
+        dolly = self.model.params.dolly
+        if not 0.0 <= self.dolly_margin < 0.5 * (dolly.travel_max - dolly.travel_min):
+            raise ValueError(f"OCP.dolly_margin must be in [0, half the dolly travel), got "
+                             f"{self.dolly_margin!r}")
         lo, hi = self.time_bounds
         if not 0 < lo < hi:
             raise ValueError(f"OCP.time_bounds must satisfy 0 < T_min < T_max, got {lo, hi}")
@@ -214,6 +233,70 @@ class OCP:
         x, vt = z[: self.model.nx], z[self.model.nx :]
         return ca.Function("ocp_dynamics", [z, a], [ca.vertcat(f(x, vt), a)],
                            ["z", "a"], ["zdot"])
+
+    def augmented_dae(self) -> SemiExplicitDAE:
+        """The augmented dynamics as the chain's free-body equations (semi-explicit DAE).
+
+        The algebraic variables are the unknowns of the chain's linear system
+        (:mod:`chs_ocp.chain`: ``[nudot_1, lambda_1, nudot_2, ...]``, ``lambda_i = [F_PM_x,
+        F_PM_y, F_DP_x, F_DP_y, N, T]``), scaled to order one: accelerations in m/s^2 and
+        rad/s^2, forces in units of the MBC weight ``m g``, the dolly torque in ``m g x 1 m``.
+        The residual is ``A(x, V_t, |N|) w - b(x, V_t, |N|)`` with the smooth ``|N|`` of the
+        model, every row divided by its largest coefficient at the initial state. Its solution
+        is the model's ``f`` (which takes a fixed number of Newton steps for ``|N|``: the same to
+        its ``dolly_residual`` output).
+        """
+        model = self.model
+        params, n = model.params, model.n_mbc
+        fns = model.functions()
+        scale = _unknown_scales(model)
+        z = ca.SX.sym("z", model.nx + model.nu)
+        a = ca.SX.sym("a", model.nu)
+        w = ca.SX.sym("w", scale.size)
+        x, vt = z[: model.nx], z[model.nx :]
+        unknowns = w * scale
+        normal = ca.vertcat(*[unknowns[9 * j + 7] for j in range(params.n_pig)])
+        eps = 0.0 if model.options.exact else params.smoothing.force
+        slope = smooth.abs_slope(normal, eps)
+        lhs, rhs = fns.system(x, vt, slope, smooth.abs_(normal, eps) - slope * normal)
+        zero = np.zeros(params.n_pig)
+        rows = np.abs(np.array(fns.system(self.x0, self.u0, zero, zero)[0]) * scale).max(axis=1)
+        residual = (ca.mtimes(lhs, unknowns) - rhs) / rows
+        rates = []
+        for j in range(n):
+            rates += [*mbc.pose_rates(x[6 * j + 2], x[6 * j + 3 : 6 * j + 6]),
+                      unknowns[9 * j : 9 * j + 3]]
+        zdot = ca.vertcat(*rates, a)
+        out = model.outputs()(x=x, u=vt)
+        xdot = model.dynamics()(x, vt)
+        parts = []
+        for j in range(n):
+            parts.append(xdot[6 * j + 3 : 6 * j + 6])
+            if j < params.n_pig:
+                pig, dolly = j + 1, j + 2
+                parts += [out[f"{name}_{pig}"] for name in ("F_PM_x", "F_PM_y", "F_DP_x",
+                                                             "F_DP_y")]
+                parts.append(out[f"N_{dolly}"])
+                if f"T_{dolly}" in out:
+                    parts.append(out[f"T_{dolly}"])
+        return SemiExplicitDAE(
+            rhs=ca.Function("ocp_dae_rhs", [z, a, w], [zdot], ["z", "a", "w"], ["zdot"]),
+            alg=ca.Function("ocp_dae_alg", [z, a, w], [residual], ["z", "a", "w"], ["res"]),
+            guess=ca.Function("ocp_dae_guess", [z, a], [ca.vertcat(*parts) / scale],
+                              ["z", "a"], ["w"]),
+        )
+
+
+def _unknown_scales(model: Model) -> np.ndarray:
+    """Scales of the chain's unknowns (see :meth:`OCP.augmented_dae`)."""
+    weight = model.params.mbcs[0].mass * GRAVITY
+    per_link = [weight] * 5 + [weight * 1.0]  # [N] and the torque [N m]
+    scales = []
+    for j in range(model.n_mbc):
+        scales += [1.0, 1.0, 1.0]
+        if j < model.params.n_pig:
+            scales += per_link if j < model.n_mbc - 1 else per_link[:5]  # the tail: no T
+    return np.array(scales)
 
 
 @dataclass(frozen=True)
@@ -291,16 +374,17 @@ def solve(
     z = opti.variable(nx + nu, n + 1)
     acc = opti.variable(nu, n)
     free_time = problem.final_time is None
-    big_t = opti.variable() if free_time else problem.final_time
-    h = big_t / n
-    x, vt = z[:nx, :], z[nx:, :]
-
     if not free_time:
         t_guess = problem.final_time
     elif guess is None or guess.duration <= 0:
         t_guess = sum(problem.time_bounds) / 2
     else:
         t_guess = float(np.clip(guess.duration, *problem.time_bounds))
+    ratio = opti.variable() if free_time else None  # T / t_guess: of order one (scaling)
+    big_t = t_guess * ratio if free_time else problem.final_time
+    h = big_t / n
+    x, vt = z[:nx, :], z[nx:, :]
+
     grid = np.linspace(0.0, t_guess, n + 1)
     if guess is None:
         opti.set_initial(z, np.tile(np.r_[problem.x0, problem.u0], (n + 1, 1)).T)
@@ -309,25 +393,28 @@ def solve(
         opti.set_initial(z, np.column_stack([gx, gu]).T)
         opti.set_initial(acc, np.diff(gu, axis=0).T / (t_guess / n))
     if free_time:
-        opti.set_initial(big_t, t_guess)
+        opti.set_initial(ratio, 1.0)
         opti.subject_to(opti.bounded(*problem.time_bounds, big_t))
 
-    method.add_dynamics(opti, problem.augmented_dynamics(), z, acc, h)
+    dynamics = Dynamics(problem.augmented_dynamics(),
+                        problem.augmented_dae() if method.needs_dae else None)
+    method.add_dynamics(opti, dynamics, z, acc, h)
     groups = _constraint_groups(problem, x, vt, acc)
     opti.subject_to(z[:, 0] == np.r_[problem.x0, problem.u0])
     for _, expr, lower, upper in groups:
         opti.subject_to(opti.bounded(lower, expr, upper))
 
     cost = problem.objective.time * big_t if free_time else 0.0
-    effort = problem.objective.acceleration * ca.sumsqr(acc)
+    effort = problem.objective.acceleration * ca.sumsqr(acc)  # exact: a is held
+    trapezoid = np.r_[0.5, np.ones(n - 1), 0.5]
     for term, data in problem.objective.terms:
-        args = [x[:, :-1], vt[:, :-1]]
+        args = [x, vt]
         if data is not None:
-            if np.shape(data)[1:] != (n,):
+            if np.shape(data)[1:] != (n + 1,):
                 raise ValueError(f"objective term {term.name()}: data has {np.shape(data)[1:]}"
-                                 f" columns, the transcription has {n} intervals")
+                                 f" columns, the transcription has {n + 1} nodes")
             args.append(data)
-        effort = effort + ca.sum1(ca.sum2(term.map(n)(*args)))
+        effort = effort + ca.dot(ca.sum1(term.map(n + 1)(*args)).T, trapezoid)
     opti.minimize(cost + h * effort)
     plugin, solver_opts = options.plugin_options()
     opti.solver(options.solver, plugin, solver_opts)
@@ -368,7 +455,8 @@ def _constraint_groups(problem: OCP, x, vt, acc) -> list[tuple[str, ca.MX, objec
         groups.append(("pig reach", rho, -math.inf, MAX_REACH))
         if problem.dolly_limits:
             dolly = model.params.dolly
-            groups.append(("dolly travel", e_d, dolly.travel_min, dolly.travel_max))
+            groups.append(("dolly travel", e_d, dolly.travel_min + problem.dolly_margin,
+                           dolly.travel_max - problem.dolly_margin))
     for con in problem.path_constraints:
         values = con.function.map(n)(x[:, 1:], vt[:, 1:])
         groups.append((con.name, values, _column(con.lower), _column(con.upper)))
@@ -430,3 +518,58 @@ def _result(problem, method, options, groups, value, success, stats, elapsed, z,
         metrics={"final_time_s": t_final, "constraint_violation": violations},
         metadata={"model": model.params.to_dict(), "model_file": model.params.source},
     )
+
+
+def replay(result: Result, model: Model, dt: float = 0.05,
+           layout: MineLayout | None = None) -> tuple[Result, dict]:
+    """Re-simulate an OCP solution's track speeds and compare with its trajectory.
+
+    The track speeds of the solution are piecewise linear in time (the control is their
+    piecewise-constant rate); the simulator holds them on steps of ``dt``, sampled at the step
+    midpoints.
+
+    Parameters
+    ----------
+    result : Result
+        An OCP solution (:func:`solve`).
+    model : Model
+        The simulated model: the optimizer's (transcription error) or the nominal one, when
+        the optimizer used a smoother model (modelling error as well).
+    dt : float
+        Simulation step [s].
+    layout : MineLayout, optional
+        Adds the exact clearance of the re-simulated train.
+
+    Returns
+    -------
+    simulation : Result
+        The re-simulation (CVODES).
+    metrics : dict
+        ``success``, ``message``, per MBC ``max_position_error_m`` (centre, over the solution
+        grid) and ``final_position_error_m`` [m], ``max_heading_error_deg``, with pigs
+        ``max_dolly_error_m``, and with a layout ``min_clearance_m`` [m].
+    """
+    t = np.asarray(result.t)
+    steps = np.arange(0.0, t[-1] - 1e-9, dt) + 0.5 * dt
+    speeds = np.column_stack([np.interp(steps, t, col) for col in np.asarray(result.u).T])
+    sim = simulate(model, result.x[0], speeds, float(t[-1]), dt=dt)
+    upto = t[t <= sim.t[-1] + 1e-9]
+    states = np.column_stack([np.interp(upto, sim.t, col) for col in sim.x.T])
+    ref = np.asarray(result.x)[: upto.size]
+    pose = (states - ref).reshape(upto.size, model.n_mbc, 6)
+    distance = np.hypot(pose[..., 0], pose[..., 1])
+    metrics = {
+        "success": bool(sim.success), "message": sim.message,
+        "max_position_error_m": distance.max(axis=0).tolist(),
+        "final_position_error_m": distance[-1].tolist(),
+        "max_heading_error_deg": float(np.degrees(np.abs(pose[..., 2]).max())),
+    }
+    dollies = [name for name in sim.outputs if name.startswith("e_D_")]
+    if dollies:
+        metrics["max_dolly_error_m"] = float(max(
+            np.max(np.abs(np.interp(upto, sim.t, sim.outputs[name])
+                          - result.outputs[name][: upto.size])) for name in dollies))
+    if layout is not None:
+        metrics["min_clearance_m"] = float(np.min(exact_clearances(model, layout, sim.x)
+                                                  ["min_clearance"]))
+    return sim, metrics

@@ -80,6 +80,7 @@ def turn_problem(
     lateral_tol: float = 0.5,
     heading_tol_deg: float = 5.0,
     clearance_smoothing: float = 0.05,
+    dolly_margin: float = 0.0,
 ) -> OCP:
     """Minimum-time turn into the crosscut, clear of the pillars.
 
@@ -106,6 +107,8 @@ def turn_problem(
         Final heading tolerance of every MBC [deg].
     clearance_smoothing : float
         Scale of the smooth clearance [m] (see :func:`chs_ocp.clearance.clearance_function`).
+    dolly_margin : float
+        Distance of every dolly from its travel limits [m] (:attr:`chs_ocp.ocp.OCP.dolly_margin`).
 
     Returns
     -------
@@ -132,7 +135,7 @@ def turn_problem(
                            ca.Function("clear", [x, u], [clear(x)]), margin, math.inf)
     return OCP(model=model, x0=x0, u0=u0, limits=limits, terminal=(terminal,),
                path_constraints=(clearance,), time_bounds=(1.0, 600.0),
-               objective=Objective(time=1.0, acceleration=1e-3))
+               objective=Objective(time=1.0, acceleration=1e-3), dolly_margin=dolly_margin)
 
 
 def tracking_problem(
@@ -145,6 +148,8 @@ def tracking_problem(
     duration: float,
     intervals: int,
     along_weight: float = 0.1,
+    dolly_margin: float = 0.0,
+    acceleration_weight: float = 1.0,
 ) -> OCP:
     """Follow the path at a prescribed speed, minimizing the offsets of every MBC.
 
@@ -166,9 +171,16 @@ def tracking_problem(
     duration : float
         Fixed final time [s].
     intervals : int
-        Number of intervals of the transcription the reference is sampled on (must match).
+        Number of intervals of the transcription the reference is sampled on, at its nodes
+        (must match).
     along_weight : float
         Weight of the along-track offset relative to the lateral one [-].
+    dolly_margin : float
+        Distance of every dolly from its travel limits [m] (:attr:`chs_ocp.ocp.OCP.dolly_margin`).
+    acceleration_weight : float
+        Weight of the squared track accelerations (:attr:`chs_ocp.ocp.Objective.acceleration`)
+        [s^2]: about 1 for offsets of decimetres; at 1e-2 the optimum chatters (nearly
+        bang-bang steering) and IPOPT does not converge.
 
     Returns
     -------
@@ -185,12 +197,13 @@ def tracking_problem(
         lateral = tangent[0] * rel[1] - tangent[1] * rel[0]
         cost = cost + lateral**2 + along_weight * along**2
     term = ca.Function("offsets", [x, u, ref], [cost])
-    times = np.linspace(0.0, duration, intervals + 1)[:-1]
+    times = np.linspace(0.0, duration, intervals + 1)
     s0 = [float(path.project(x0[6 * j], x0[6 * j + 1]).s) for j in range(model.n_mbc)]
     data = []
     for j in range(model.n_mbc):
         px, py, heading, _ = path.point(s0[j] + speed * times)
         data += [px, py, np.cos(heading), np.sin(heading)]
     return OCP(model=model, x0=x0, u0=u0, limits=limits, final_time=duration,
-               objective=Objective(time=0.0, acceleration=1e-2,
-                                   terms=((term, np.array(data)),)))
+               objective=Objective(time=0.0, acceleration=acceleration_weight,
+                                   terms=((term, np.array(data)),)),
+               dolly_margin=dolly_margin)

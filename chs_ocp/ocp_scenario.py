@@ -7,6 +7,8 @@ Schema of ``[ocp]`` (SI units; every key optional unless marked)::
     transcription = "collocation"   # or "multiple_shooting"
     intervals = 60              # control intervals
     degree = 3                  # collocation: polynomial degree
+    implicit = false            # collocation: the chain's free-body equations as constraints
+                                # (DAE form, chs_ocp.transcription; much cheaper for trains)
     substeps = 20               # multiple shooting: integrator steps per interval
     integrator = "rk"           # multiple shooting: "rk" | "collocation"
     solver = "ipopt"            # or "fatrop"
@@ -14,16 +16,27 @@ Schema of ``[ocp]`` (SI units; every key optional unless marked)::
     track_speed_max = 1.0       # [m/s]
     track_accel_max = 0.5       # [m/s^2]
     margin = 0.1                # turn: clearance to the pillar ribs [m]
+    dolly_margin = 0.0          # distance of the dollies from their travel limits [m]
     s_exit = 75.0               # turn: start of the exit straight [m] (default: end of turn)
     lateral_tol = 0.5           # turn: final lateral offset [m]
     heading_tol_deg = 5.0       # turn: final heading error [deg]
     speed = 0.5                 # turn: warm-start pure-pursuit speed; tracking: the speed
     distance = 20.0             # straight_run: distance [m]
     duration = 60.0             # tracking: final time [s]
+    lookahead = 4.0             # warm start: pure-pursuit lookahead [m]
+    resimulate = true           # replay the optimal track speeds on the scenario's model
+    [ocp.optimizer_overrides]   # model overrides of the optimizer's model only (dotted keys)
+    "smoothing.dolly_velocity" = 0.1
 
 The turn and tracking problems need a ``[path]`` (and the turn a ``[mine]``); the train starts
 as ``[initial]`` places it. The turn and tracking problems are warm-started from a simulation
 of the pure-pursuit follower (:mod:`chs_ocp.guidance`) along the path.
+
+``optimizer_overrides`` let the optimizer work on a smoother model than the scenario's (e.g. a
+larger dolly friction smoothing, whose default makes the dollies a stiff damper); the scenario's
+model stays the nominal one: with ``resimulate`` the optimal track speeds are re-simulated on
+it (:func:`chs_ocp.ocp.replay`) and the agreement is reported in the metrics
+(``resimulation``; ``resimulation_optimizer_model`` too when the two models differ).
 """
 
 from __future__ import annotations
@@ -32,17 +45,21 @@ import math
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from chs_ocp.clearance import clearance_names, exact_clearances
 from chs_ocp.guidance import PurePursuit, PursuitOptions
-from chs_ocp.model import Model
-from chs_ocp.ocp import OCP, Guess, SolverOptions, TrackLimits, solve
+from chs_ocp.mine import MineLayout
+from chs_ocp.model import Model, load_model
+from chs_ocp.ocp import OCP, Guess, SolverOptions, TrackLimits, replay, solve
 from chs_ocp.ocp_problems import straight_run_problem, tracking_problem, turn_problem
 from chs_ocp.results import Result
 from chs_ocp.scenario import Scenario
 from chs_ocp.simulate import simulate
+from chs_ocp.topview import figure_title, new_figure, save_png
 from chs_ocp.transcription import DirectCollocation, MultipleShooting, Transcription
 
 _DEFAULTS: dict[str, Any] = {
@@ -50,12 +67,15 @@ _DEFAULTS: dict[str, Any] = {
     "substeps": 20, "integrator": "rk", "solver": "ipopt", "max_iter": 1000,
     "track_speed_max": 1.0, "track_accel_max": 0.5, "margin": 0.1, "s_exit": None,
     "lateral_tol": 0.5, "heading_tol_deg": 5.0, "speed": 0.5, "distance": 20.0,
-    "duration": 60.0,
+    "duration": 60.0, "implicit": False, "dolly_margin": 0.0, "lookahead": 4.0,
+    "resimulate": True, "optimizer_overrides": {},
 }
 _CHOICES = {"problem": ("turn", "straight_run", "tracking"),
             "transcription": ("collocation", "multiple_shooting"),
             "integrator": ("rk", "collocation"), "solver": ("ipopt", "fatrop")}
 _INTEGERS = ("intervals", "degree", "substeps", "max_iter")
+_BOOLEANS = ("implicit", "resimulate")
+_MAY_BE_ZERO = ("margin", "dolly_margin")
 
 
 @dataclass(frozen=True)
@@ -75,7 +95,8 @@ class OcpSpec:
     def transcription_method(self) -> Transcription:
         """The transcription strategy of the table."""
         if self.transcription == "collocation":
-            return DirectCollocation(intervals=self.intervals, degree=self.degree)
+            return DirectCollocation(intervals=self.intervals, degree=self.degree,
+                                     implicit=self.implicit)
         return MultipleShooting(intervals=self.intervals, substeps=self.substeps,
                                 integrator=self.integrator)
 
@@ -103,12 +124,44 @@ def ocp_spec(scenario: Scenario) -> OcpSpec:
     for key, value in values.items():
         if key in _CHOICES or (key == "s_exit" and value is None):
             continue
+        if key in _BOOLEANS:
+            if not isinstance(value, bool):
+                raise scenario.error(f"ocp.{key}", f"must be true or false, got {value!r}")
+            continue
+        if key == "optimizer_overrides":
+            if not isinstance(value, Mapping):
+                raise scenario.error(f"ocp.{key}", f"must be a table of model keys, got {value!r}")
+            continue
         numeric = isinstance(value, int | float) and not isinstance(value, bool)
-        if not numeric or not math.isfinite(value) or value < 0 or (value == 0 and key != "margin"):
+        if not numeric or not math.isfinite(value) or value < 0 or (
+                value == 0 and key not in _MAY_BE_ZERO):
             raise scenario.error(f"ocp.{key}", f"must be a positive number, got {value!r}")
         if key in _INTEGERS and not isinstance(value, int):
             raise scenario.error(f"ocp.{key}", f"must be an integer, got {value!r}")
     return OcpSpec(values)
+
+
+def optimizer_model(scenario: Scenario, spec: OcpSpec, nominal: Model | None = None) -> Model:
+    """The optimizer's model: the scenario's with ``optimizer_overrides`` applied over its own.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    spec : OcpSpec
+        Its ``[ocp]`` table.
+    nominal : Model, optional
+        The scenario's model if already loaded (returned when there are no overrides).
+
+    Raises
+    ------
+    chs_ocp.model_file.ModelFileError
+        An invalid override, naming it.
+    """
+    if not spec.optimizer_overrides:
+        return scenario.load_model() if nominal is None else nominal
+    return load_model(scenario.model_file,
+                      overrides={**scenario.model_overrides, **spec.optimizer_overrides})
 
 
 def build_problem(scenario: Scenario, model: Model, spec: OcpSpec) -> tuple[OCP, Guess | None]:
@@ -126,13 +179,14 @@ def build_problem(scenario: Scenario, model: Model, spec: OcpSpec) -> tuple[OCP,
             raise scenario.error("mine", "problem = 'turn' needs a [mine] table")
         s_exit = spec.s_exit if spec.s_exit is not None else _end_of_turn(path)
         problem = turn_problem(model, scenario.mine, path, x0, u0, limits, s_exit,
-                               spec.margin, spec.lateral_tol, spec.heading_tol_deg)
+                               spec.margin, spec.lateral_tol, spec.heading_tol_deg,
+                               dolly_margin=spec.dolly_margin)
         horizon = _pursuit_horizon(model, path, x0, s_exit, spec.speed)
     else:
         problem = tracking_problem(model, path, x0, u0, limits, spec.speed, spec.duration,
-                                   spec.intervals)
+                                   spec.intervals, dolly_margin=spec.dolly_margin)
         horizon = spec.duration
-    follower = PurePursuit(model, path, PursuitOptions(speed=spec.speed,
+    follower = PurePursuit(model, path, PursuitOptions(speed=spec.speed, lookahead=spec.lookahead,
                                                        max_track_speed=spec.track_speed_max))
     guess = simulate(model, x0, follower, horizon, dt=min(0.25, horizon / spec.intervals))
     if not guess.success or guess.t[-1] < 0.5 * horizon:  # no usable warm start
@@ -157,28 +211,32 @@ def _pursuit_horizon(model: Model, path, x0, s_exit: float, speed: float) -> flo
 
 def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
             progress: Callable[..., None] | None = None) -> Result:
-    """Solve the scenario's trajectory-optimization problem.
+    """Solve the scenario's trajectory-optimization problem and verify it by re-simulation.
 
     Parameters
     ----------
     scenario : Scenario
         With ``run = "ocp"`` (or used by ``chs-ocp optimize``) and an ``[ocp]`` table.
     out_dir : str or os.PathLike, optional
-        Where the caller writes the result (``runs.run_scenario`` saves, plots and animates
-        it); accepted for the runner protocol, nothing is written here.
+        With a ``[mine]``, ``clearances.png`` (exact clearance of every body over time, the
+        optimum and its re-simulation) is written there; ``runs.run_scenario`` writes the rest.
     progress : callable, optional
-        ``progress(text)`` is told the stages (warm start, solve).
+        ``progress(text)`` is told the stages (warm start, solve, re-simulation).
 
     Returns
     -------
     Result
         Kind ``"ocp"`` (see :func:`chs_ocp.ocp.solve`), with the ``[ocp]`` table in
         ``metadata["ocp"]``; ``success`` False (with the violated constraints in
-        ``message``) when the solver fails.
+        ``message``) when the solver fails. With ``resimulate``, ``metrics["resimulation"]``
+        (:func:`chs_ocp.ocp.replay` on the scenario's model) and, with
+        ``optimizer_overrides``, ``metrics["resimulation_optimizer_model"]``; ``success`` is
+        False too when the re-simulation on the scenario's model stops or touches a pillar
+        (the clearance is constrained at the grid nodes only: a coarse grid can cut a corner).
     """
-    del out_dir
     spec = ocp_spec(scenario)
-    model = scenario.load_model()
+    nominal = scenario.load_model()
+    model = optimizer_model(scenario, spec, nominal)
     say = progress or (lambda *args, **kwargs: None)
     say(f"ocp: building {spec.problem} (warm start by pure pursuit)")
     try:
@@ -192,4 +250,62 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     result.metadata["model_file"] = str(scenario.model_file)
     say(f"ocp: {result.message} (T = {result.metrics['final_time_s']:.2f} s, "
         f"{result.stats['iterations']} iterations, {result.stats['solve_time_s']:.1f} s)")
+    if spec.resimulate and result.success:
+        replays = {"resimulation": nominal}
+        if model is not nominal:
+            replays["resimulation_optimizer_model"] = model
+        sims = {}
+        for key, plant in replays.items():
+            say(f"ocp: {key.replace('_', ' ')}")
+            sims[key], result.metrics[key] = replay(result, plant, layout=scenario.mine)
+        check = result.metrics["resimulation"]
+        if not check["success"] or check.get("min_clearance_m", 0.0) < 0.0:
+            result.success = False  # e.g. a body cuts a pillar corner between two nodes
+            reason = check["message"] or (f"clearance to the pillars "
+                                          f"{check['min_clearance_m']:.3g} m < 0")
+            result.message += f"; the re-simulation fails: {reason}"
+        if out_dir is not None and scenario.mine is not None:
+            Path(out_dir).mkdir(parents=True, exist_ok=True)
+            clearance_figure(result, nominal, scenario.mine, sims["resimulation"],
+                             Path(out_dir) / "clearances.png")
     return result
+
+
+def clearance_figure(result: Result, model: Model, layout: MineLayout,
+                     simulation: Result | None, path: Path) -> Path:
+    """Exact clearance of every MBC and pig over time (solid), of a re-simulation (dotted).
+
+    Parameters
+    ----------
+    result : Result
+        An OCP solution.
+    model : Model
+        The train.
+    layout : MineLayout
+        The mine.
+    simulation : Result, optional
+        Its re-simulation.
+    path : Path
+        PNG file, written atomically.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    fig = new_figure((7.0, 3.6))
+    ax = fig.add_subplot()
+    runs = [(result, "-", "")] + ([(simulation, ":", " (re-simulated)")] if simulation else [])
+    for run, style, note in runs:
+        values = exact_clearances(model, layout, run.x)
+        for k, name in enumerate(clearance_names(model)):
+            ax.plot(run.t, values[name], style, color=f"C{k}",
+                    label=name.removeprefix("clearance_").replace("_", " ") + note)
+    margin = result.metadata.get("ocp", {}).get("margin")
+    if margin is not None:
+        ax.axhline(margin, color="0.4", linestyle="--", linewidth=0.8, label="margin")
+    ax.set(xlabel="t [s]", ylabel="clearance to the pillars [m]",
+           title=figure_title(result, model.params, "Clearances"))
+    ax.set_ylim(min(-0.1, ax.get_ylim()[0]), min(ax.get_ylim()[1], 4.0))
+    ax.legend(ncol=2, fontsize=7)
+    return save_png(fig, path)

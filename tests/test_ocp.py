@@ -15,7 +15,7 @@ from chs_ocp.mine import MineLayout, path_entry_to_crosscut
 from chs_ocp.ocp import Guess, SolverOptions, TrackLimits, solve
 from chs_ocp.ocp_problems import straight_run_problem, turn_problem
 from chs_ocp.path import place_train
-from chs_ocp.transcription import DirectCollocation, MultipleShooting
+from chs_ocp.transcription import DirectCollocation, Dynamics, MultipleShooting
 
 MBC = chs.load_model("models/mbc_coal_dust.toml")
 LIMITS = TrackLimits(speed=1.0, acceleration=0.5)
@@ -156,7 +156,7 @@ def test_every_transcription_solves_the_double_integrator(method):
         if free:
             opti.set_initial(big_t, 3.0)
             opti.subject_to(opti.bounded(0.5, big_t, 10.0))
-        method.add_dynamics(opti, f, zs, acc, big_t / method.intervals)
+        method.add_dynamics(opti, Dynamics(f), zs, acc, big_t / method.intervals)
         opti.subject_to(zs[:, 0] == [0, 0])
         opti.subject_to(zs[:, -1] == [1, 0])
         opti.subject_to(opti.bounded(-1, acc, 1))

@@ -1,0 +1,131 @@
+"""Trajectory optimization of the 3-MBC train: the DAE form, path tracking, the crosscut turn."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import chs_ocp as chs
+from chs_ocp.clearance import exact_clearances
+from chs_ocp.guidance import PurePursuit, PursuitOptions
+from chs_ocp.mine import MineLayout, path_entry_to_crosscut
+from chs_ocp.ocp import OCP, Guess, SolverOptions, TrackLimits, replay, solve
+from chs_ocp.ocp_problems import tracking_problem
+from chs_ocp.ocp_scenario import build_problem, ocp_spec, optimizer_model
+from chs_ocp.path import Path, Straight, place_train
+from chs_ocp.pathfollow import offset_state, track
+from chs_ocp.scenario import load_scenario
+from chs_ocp.transcription import DirectCollocation, MultipleShooting
+
+MBC = chs.load_model("models/mbc_coal_dust.toml")
+TRAIN = chs.load_model("models/chs_3mbc.toml")
+SMOOTH_TRAIN = chs.load_model("models/chs_3mbc.toml",
+                              overrides={"smoothing.dolly_velocity": 0.1})
+"""The optimizer's model of the problem scenarios (crosscut_turn_min_time.toml)."""
+LIMITS = TrackLimits(speed=1.0, acceleration=0.5)
+
+
+def test_dae_form_is_the_models_dynamics():
+    """The free-body equations with the model's accelerations and constraint forces hold (the
+    residual vanishes) and give back the model's state derivative, in a turn with sliding
+    dollies."""
+    layout = MineLayout(entry_width=10.0, crosscut_width=10.0)
+    path = path_entry_to_crosscut(layout, 1, 2, "left", radius=8.0)
+    x = place_train(TRAIN, path, s_head=45.0, speed=0.6)
+    x[4::6] += 0.02  # some lateral sliding
+    vt = np.array([0.9, 0.5, 0.7, 0.6, 0.65, 0.6])
+    problem = OCP(model=TRAIN, x0=x, u0=vt)
+    dae = problem.augmented_dae()
+    z, a = np.r_[x, vt], np.full(TRAIN.nu, 0.1)
+    w = dae.guess(z, a)
+    assert abs(float(TRAIN.outputs()(x=x, u=vt)["v_D_2"])) > 1e-3  # the dolly slides
+    assert np.max(np.abs(np.array(dae.alg(z, a, w)))) < 1e-6  # rows scaled to order one
+    np.testing.assert_allclose(np.array(dae.rhs(z, a, w)).ravel(),
+                               np.array(problem.augmented_dynamics()(z, a)).ravel(),
+                               rtol=1e-9, atol=1e-12)
+
+
+def straight_tracking(intervals=20, duration=20.0, offset=0.3, speed=0.5):
+    model = MBC
+    path = Path.from_segments((0.0, 0.0, 0.0), [Straight(120.0)])
+    x0 = offset_state(model, path, place_train(model, path, s_head=60.0, speed=speed), offset)
+    u0 = np.full(model.nu, speed)
+    problem = tracking_problem(model, path, x0, u0, LIMITS, speed, duration, intervals)
+    follower = PurePursuit(model, path, PursuitOptions(speed=speed))
+    warm = chs.simulate(model, x0, follower, duration, dt=0.5)
+    res = solve(problem, DirectCollocation(intervals=intervals, implicit=True),
+                SolverOptions(max_iter=300), Guess.from_result(warm))
+    return path, res
+
+
+def test_tracking_on_a_straight_path_removes_the_offset_at_the_prescribed_speed():
+    """An MBC starts 0.3 m left of a straight path: the optimum steers it back onto it (the
+    offset decays) while it keeps the prescribed 0.5 m/s (it ends next to its reference
+    point, which has moved 10 m). (The 3-MBC train's tracking problem does not converge yet:
+    see the README.)"""
+    speed, duration, offset = 0.5, 20.0, 0.3
+    path, res = straight_tracking(duration=duration, offset=offset, speed=speed)
+    assert res.success, res.message
+    e = track(MBC, path, res.x)
+    assert np.allclose(e.lateral[0], offset)
+    assert np.all(np.abs(e.lateral[-1]) < 0.25 * offset)  # decayed
+    half = res.t >= duration / 2
+    assert np.all(np.max(np.abs(e.lateral[half]), axis=0) < 0.6 * offset)
+    progress = e.s[-1] - e.s[0]
+    np.testing.assert_allclose(progress, speed * duration, atol=0.1)  # [m]
+    assert np.max(np.abs(res.u)) <= LIMITS.speed + 1e-6
+
+
+def test_tracking_quadrature_converges():
+    """The trapezoidal quadrature of the tracking cost: doubling the grid changes the
+    optimal cost by little (second order), far less than the cost itself."""
+    costs = [straight_tracking(intervals=n)[1].cost for n in (20, 40)]
+    assert costs[1] == pytest.approx(costs[0], rel=0.05)
+
+
+@pytest.fixture(scope="module")
+def crosscut_turn():
+    """The `crosscut_turn_min_time` scenario solved (optimizer model, problem, result)."""
+    scenario = load_scenario("problems/crosscut_turn_min_time.toml")
+    spec = ocp_spec(scenario)
+    model = optimizer_model(scenario, spec)
+    problem, guess = build_problem(scenario, model, spec)
+    assert guess is not None
+    res = solve(problem, spec.transcription_method(), SolverOptions(max_iter=spec.max_iter),
+                guess)
+    return scenario, spec, model, problem, res
+
+
+@pytest.mark.slow
+def test_crosscut_turn_of_the_train_and_its_resimulation(crosscut_turn):
+    """Minimum-time 90 deg turn of the 3-MBC train into a 10 m crosscut: every body clear of
+    the pillars by the margin; the simulator driven by the optimal track speeds reproduces the
+    trajectory on the optimizer's model (transcription error) and stays clear of the pillars
+    on the nominal model too (modelling error of the larger dolly smoothing)."""
+    scenario, spec, model, _, res = crosscut_turn
+    assert res.success, res.message
+    clear = exact_clearances(model, scenario.mine, res.x)["min_clearance"]
+    assert np.min(clear) >= spec.margin - 0.01
+    assert np.min(clear) < spec.margin + 0.1  # active: the minimum-time turn hugs a corner
+    # no faster than the last MBC covering its distance at the track-speed limit
+    travelled = np.hypot(*(res.x[-1, 12:14] - res.x[0, 12:14]))
+    assert res.metrics["final_time_s"] > travelled / spec.track_speed_max
+    _, same = replay(res, model, layout=scenario.mine)
+    assert same["success"], same["message"]
+    assert max(same["max_position_error_m"]) < 0.1  # [m] over about 55 s
+    assert same["min_clearance_m"] > 0.0
+    _, nominal = replay(res, scenario.load_model(), layout=scenario.mine)
+    assert nominal["success"], nominal["message"]
+    assert nominal["min_clearance_m"] > 0.0
+
+
+@pytest.mark.slow
+def test_crosscut_turn_multiple_shooting_agrees(crosscut_turn):
+    """Multiple shooting (implicit Radau integrator per interval), warm-started from the
+    collocation optimum, finds the same minimum time within 1 %."""
+    _, spec, _, problem, col = crosscut_turn
+    ms = solve(problem, MultipleShooting(intervals=spec.intervals, substeps=2,
+                                         integrator="collocation"),
+               SolverOptions(max_iter=200), Guess.from_result(col))
+    assert ms.success, ms.message
+    assert ms.metrics["final_time_s"] == pytest.approx(col.metrics["final_time_s"], rel=0.01)
