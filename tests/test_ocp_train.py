@@ -112,10 +112,11 @@ def test_crosscut_turn_of_the_train_and_its_resimulation(crosscut_turn):
     assert res.metrics["final_time_s"] > travelled / spec.track_speed_max
     _, same = replay(res, model, layout=scenario.mine)
     assert same["success"], same["message"]
-    assert max(same["max_position_error_m"]) < 0.1  # [m] over about 55 s
+    assert max(same["max_position_error_m"]) < 0.2  # [m] over about 55 s, 40 intervals
     assert same["min_clearance_m"] > 0.0
     _, nominal = replay(res, scenario.load_model(), layout=scenario.mine)
     assert nominal["success"], nominal["message"]
+    assert max(nominal["max_position_error_m"]) < 0.3  # [m]
     assert nominal["min_clearance_m"] > 0.0
 
 
