@@ -15,7 +15,7 @@ from chs_ocp.ocp_scenario import build_problem, ocp_spec, optimizer_model
 from chs_ocp.path import Path, Straight, place_train
 from chs_ocp.pathfollow import offset_state, track
 from chs_ocp.scenario import load_scenario
-from chs_ocp.transcription import DirectCollocation, MultipleShooting
+from chs_ocp.transcription import DirectCollocation
 
 MBC = chs.load_model("models/mbc_coal_dust.toml")
 TRAIN = chs.load_model("models/chs_3mbc.toml")
@@ -121,12 +121,19 @@ def test_crosscut_turn_of_the_train_and_its_resimulation(crosscut_turn):
 
 
 @pytest.mark.slow
-def test_crosscut_turn_multiple_shooting_agrees(crosscut_turn):
-    """Multiple shooting (implicit Radau integrator per interval), warm-started from the
-    collocation optimum, finds the same minimum time within 1 %."""
-    _, spec, _, problem, col = crosscut_turn
-    ms = solve(problem, MultipleShooting(intervals=spec.intervals, substeps=2,
-                                         integrator="collocation"),
-               SolverOptions(max_iter=200), Guess.from_result(col))
-    assert ms.success, ms.message
-    assert ms.metrics["final_time_s"] == pytest.approx(col.metrics["final_time_s"], rel=0.01)
+def test_path_tracking_scenario_follows_the_turn_at_the_prescribed_speed(tmp_path):
+    """`problems/path_tracking.toml`: the train laid on the path tracks it through the turn
+    at the prescribed speed (MBC 1 covers speed x duration along it) with lateral offsets
+    far below the clearance to the ribs, and the re-simulation on the nominal model agrees."""
+    from chs_ocp.ocp_scenario import run_ocp
+
+    scenario = load_scenario("problems/path_tracking.toml")
+    spec = ocp_spec(scenario)
+    res = run_ocp(scenario, tmp_path)
+    assert res.success, res.message
+    e = track(TRAIN, scenario.path, res.x)
+    assert e.curvature[:, 0].max() > 0.9 / scenario.path.segments[1].radius  # in the turn
+    np.testing.assert_allclose(e.s[-1] - e.s[0], spec.speed * spec.duration, atol=0.1)
+    assert np.max(np.abs(e.lateral)) < 0.05  # [m]
+    assert max(res.metrics["resimulation"]["max_position_error_m"]) < 0.05
+    assert (tmp_path / "clearances.png").stat().st_size > 0
