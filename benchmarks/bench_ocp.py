@@ -1,9 +1,11 @@
 """Solve time and iterations of the trajectory-optimization problems (issue 4 item 5).
 
-Every problem scenario of ``problems/`` with ``run = "ocp"`` (``straight_run``,
-``mbc_turn_min_time``) is solved with direct collocation and with multiple shooting (RK4;
-warm-started from the collocation solution, which it needs on this stiff model), by IPOPT and
-by fatrop. A solver that cannot take the problem is a row with its status, not a crash.
+The minimum-time problem scenarios of ``problems/`` (``straight_run``, ``mbc_turn_min_time``,
+``crosscut_turn_min_time``) are solved with the scenario's direct collocation (on the
+scenario's optimizer model, ``[ocp] optimizer_overrides``) and, for the one-MBC problems, with
+multiple shooting (RK4; warm-started from the collocation solution, which it needs on this
+stiff model), by IPOPT and by fatrop. A solver that cannot take the problem is a row with its
+status, not a crash. ``fatrop / IPOPT`` is the ratio of the solve times where both succeed.
 
 Run ``python benchmarks/bench_ocp.py`` (writes ``results/benchmarks/ocp.{json,md,meta.json}``).
 """
@@ -15,11 +17,14 @@ from typing import Any
 import common
 
 from chs_ocp.ocp import Guess, SolverOptions, solve
-from chs_ocp.ocp_scenario import build_problem, ocp_spec
+from chs_ocp.ocp_scenario import build_problem, ocp_spec, optimizer_model
 from chs_ocp.scenario import load_scenario
-from chs_ocp.transcription import DirectCollocation, MultipleShooting
+from chs_ocp.transcription import MultipleShooting
 
-PROBLEMS = ("straight_run", "mbc_turn_min_time")
+PROBLEMS = ("straight_run", "mbc_turn_min_time", "crosscut_turn_min_time")
+SHOOTING = ("straight_run", "mbc_turn_min_time")
+"""Problems also solved by multiple shooting (RK4 on the 3-MBC train would need hundreds of
+substeps per interval: its stiffest mode is about -750 1/s with the optimizer's smoothing)."""
 COLUMNS = (
     common.Column("problem", "problem"),
     common.Column("transcription", "transcription"),
@@ -28,6 +33,7 @@ COLUMNS = (
     common.Column("final_time_s", "final time [s]", ".3f"),
     common.Column("iterations", "iterations", "d"),
     common.Column("solve_s", "solve [s]", ".2f"),
+    common.Column("fatrop_ratio", "fatrop / IPOPT", ".2f"),
     common.Column("status", "status"),
 )
 
@@ -36,13 +42,13 @@ def run_problem(name: str, solvers: tuple[str, ...], shooting: bool) -> list[dic
     """Rows of one problem: collocation, then (``shooting``) multiple shooting from it."""
     scenario = load_scenario(common.REPO_ROOT / "problems" / f"{name}.toml")
     spec = ocp_spec(scenario)
-    model = scenario.load_model()
-    problem, guess = build_problem(scenario, model, spec)
+    problem, guess = build_problem(scenario, optimizer_model(scenario, spec), spec)
     rows = []
     for solver in solvers:
-        col = solve(problem, DirectCollocation(intervals=spec.intervals),
-                    SolverOptions(solver=solver), guess)
-        methods = [("collocation", col)]
+        col = solve(problem, spec.transcription_method(),
+                    SolverOptions(solver=solver, max_iter=spec.max_iter), guess)
+        label = "collocation" + (" (DAE form)" if spec.implicit else "")
+        methods = [(label, col)]
         if col.success and shooting:
             ms = solve(problem, MultipleShooting(intervals=spec.intervals, substeps=80),
                        SolverOptions(solver=solver), Guess.from_result(col))
@@ -52,8 +58,14 @@ def run_problem(name: str, solvers: tuple[str, ...], shooting: bool) -> list[dic
                 "problem": name, "transcription": label, "solver": solver,
                 "success": res.success, "final_time_s": res.metrics["final_time_s"],
                 "iterations": res.stats["iterations"], "solve_s": res.stats["solve_time_s"],
-                "status": res.stats["return_status"],
+                "fatrop_ratio": None, "status": res.stats["return_status"],
             })
+    ipopt = {(r["problem"], r["transcription"]): r for r in rows
+             if r["solver"] == "ipopt" and r["success"]}
+    for row in rows:
+        reference = ipopt.get((row["problem"], row["transcription"]))
+        if row["solver"] == "fatrop" and row["success"] and reference is not None:
+            row["fatrop_ratio"] = row["solve_s"] / reference["solve_s"]
     return rows
 
 
@@ -69,9 +81,14 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     args = common.base_parser(__doc__.splitlines()[0]).parse_args(argv)
     problems = PROBLEMS[:1] if args.quick else PROBLEMS
     solvers = ("ipopt",) if args.quick else ("ipopt", "fatrop")
-    rows = [row for name in problems for row in run_problem(name, solvers, not args.quick)]
+    rows = [row for name in problems
+            for row in run_problem(name, solvers, not args.quick and name in SHOOTING)]
     notes = ["Multiple shooting is warm-started from the collocation solution; fatrop needs a "
-             "stage-wise variable layout that `chs_ocp.ocp` does not build yet."]
+             "stage-wise variable layout that `chs_ocp.ocp` does not build yet, so it has no "
+             "ratio to IPOPT here.",
+             "crosscut_turn_min_time: 3-MBC train, 10 m openings, collocation of the chain's "
+             "free-body equations (DAE form) on the optimizer model (dolly smoothing 0.1 m/s); "
+             "target <= 30 s with IPOPT on 2 cores."]
     common.write_results(args.out, "ocp", rows, COLUMNS, "Trajectory optimization",
                          {"quick": args.quick, "problems": list(problems),
                           "solvers": list(solvers)}, notes)
