@@ -248,6 +248,7 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
                    SolverOptions(solver=spec.solver, max_iter=spec.max_iter), guess)
     result.metadata["ocp"] = dict(spec.values)
     result.metadata["model_file"] = str(scenario.model_file)
+    result.metadata["scenario"] = scenario.to_dict()
     say(f"ocp: {result.message} (T = {result.metrics['final_time_s']:.2f} s, "
         f"{result.stats['iterations']} iterations, {result.stats['solve_time_s']:.1f} s)")
     if spec.resimulate and result.success:
