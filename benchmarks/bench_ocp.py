@@ -46,7 +46,8 @@ def run_problem(name: str, solvers: tuple[str, ...], shooting: bool) -> list[dic
     rows = []
     for solver in solvers:
         col = solve(problem, spec.transcription_method(),
-                    SolverOptions(solver=solver, max_iter=spec.max_iter), guess)
+                    SolverOptions(solver=solver, max_iter=spec.max_iter,
+                                  hessian=spec.hessian), guess)
         label = "collocation" + (" (DAE form)" if spec.implicit else "")
         methods = [(label, col)]
         if col.success and shooting:

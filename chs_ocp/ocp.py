@@ -125,6 +125,11 @@ class SolverOptions:
     expand : bool
         Expand the NLP into one SX graph before solving (fast evaluation of small models; for
         the train the graph and its Hessian take long to build).
+    hessian : {"exact", "limited-memory"}
+        IPOPT's Hessian of the Lagrangian: exact (CasADi's second derivatives) or a
+        limited-memory quasi-Newton (L-BFGS) approximation, which on the train's turn needs
+        fewer iterations (the exact Hessian is indefinite there and regularized in most of
+        them) and no second derivatives to build or evaluate.
     raw : dict
         Escape hatch: solver-specific options passed on unchanged.
     """
@@ -134,18 +139,22 @@ class SolverOptions:
     tol: float = 1e-6
     verbose: bool = False
     expand: bool = True
+    hessian: Literal["exact", "limited-memory"] = "exact"
     raw: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.solver not in ("ipopt", "fatrop"):
             raise ValueError(f"solver must be 'ipopt' or 'fatrop', got {self.solver!r}")
+        if self.hessian not in ("exact", "limited-memory"):
+            raise ValueError(f"hessian must be 'exact' or 'limited-memory', "
+                             f"got {self.hessian!r}")
 
     def plugin_options(self) -> tuple[dict, dict]:
         """``(casadi options, solver options)`` for ``Opti.solver``."""
         if self.solver == "ipopt":
             solver = {"max_iter": self.max_iter, "tol": self.tol,
                       "print_level": 5 if self.verbose else 0, "sb": "yes",
-                      "mu_strategy": "adaptive"}
+                      "mu_strategy": "adaptive", "hessian_approximation": self.hessian}
             plugin = {"expand": self.expand, "print_time": self.verbose}
         else:
             solver = {"max_iter": self.max_iter, "tol": self.tol,

@@ -12,6 +12,9 @@ Schema of ``[ocp]`` (SI units; every key optional unless marked)::
     substeps = 20               # multiple shooting: integrator steps per interval
     integrator = "rk"           # multiple shooting: "rk" | "collocation"
     solver = "ipopt"            # or "fatrop"
+    hessian = "exact"           # IPOPT: or "limited-memory" (L-BFGS; chs_ocp.ocp.SolverOptions)
+    warm_start = "pursuit"      # turn, tracking: or "nmpc" (the closed-loop NMPC at `speed`,
+                                # chs_ocp.mpc: keeps the dollies and bodies within limits)
     max_iter = 1000
     track_speed_max = 1.0       # [m/s]
     track_accel_max = 0.5       # [m/s^2]
@@ -30,7 +33,9 @@ Schema of ``[ocp]`` (SI units; every key optional unless marked)::
 
 The turn and tracking problems need a ``[path]`` (and the turn a ``[mine]``); the train starts
 as ``[initial]`` places it. The turn and tracking problems are warm-started from a simulation
-of the pure-pursuit follower (:mod:`chs_ocp.guidance`) along the path.
+of the pure-pursuit follower (:mod:`chs_ocp.guidance`) along the path, or with ``warm_start =
+"nmpc"`` of the closed-loop NMPC (:mod:`chs_ocp.mpc`, at ``speed``, designed for the path's
+tightest turn), cut when every MBC has passed ``s_exit`` (turn).
 
 ``optimizer_overrides`` let the optimizer work on a smoother model than the scenario's (e.g. a
 larger dolly friction smoothing, whose default makes the dollies a stiff damper); the scenario's
@@ -51,11 +56,15 @@ from typing import Any
 import numpy as np
 
 from chs_ocp.clearance import clearance_names, exact_clearances
+from chs_ocp.closedloop import run_nmpc
 from chs_ocp.guidance import PurePursuit, PursuitOptions
 from chs_ocp.mine import MineLayout
 from chs_ocp.model import Model, load_model
+from chs_ocp.mpc import NMPC
+from chs_ocp.mpc_options import MPCOptions
 from chs_ocp.ocp import OCP, Guess, SolverOptions, TrackLimits, replay, solve
 from chs_ocp.ocp_problems import straight_run_problem, tracking_problem, turn_problem
+from chs_ocp.pathfollow import track
 from chs_ocp.results import Result
 from chs_ocp.scenario import Scenario
 from chs_ocp.simulate import simulate
@@ -68,11 +77,13 @@ _DEFAULTS: dict[str, Any] = {
     "track_speed_max": 1.0, "track_accel_max": 0.5, "margin": 0.1, "s_exit": None,
     "lateral_tol": 0.5, "heading_tol_deg": 5.0, "speed": 0.5, "distance": 20.0,
     "duration": 60.0, "implicit": False, "dolly_margin": 0.0, "lookahead": 4.0,
-    "resimulate": True, "optimizer_overrides": {},
+    "resimulate": True, "optimizer_overrides": {}, "hessian": "exact",
+    "warm_start": "pursuit",
 }
 _CHOICES = {"problem": ("turn", "straight_run", "tracking"),
             "transcription": ("collocation", "multiple_shooting"),
-            "integrator": ("rk", "collocation"), "solver": ("ipopt", "fatrop")}
+            "integrator": ("rk", "collocation"), "solver": ("ipopt", "fatrop"),
+            "hessian": ("exact", "limited-memory"), "warm_start": ("pursuit", "nmpc")}
 _INTEGERS = ("intervals", "degree", "substeps", "max_iter")
 _BOOLEANS = ("implicit", "resimulate")
 _MAY_BE_ZERO = ("margin", "dolly_margin")
@@ -186,12 +197,48 @@ def build_problem(scenario: Scenario, model: Model, spec: OcpSpec) -> tuple[OCP,
         problem = tracking_problem(model, path, x0, u0, limits, spec.speed, spec.duration,
                                    spec.intervals, dolly_margin=spec.dolly_margin)
         horizon = spec.duration
-    follower = PurePursuit(model, path, PursuitOptions(speed=spec.speed, lookahead=spec.lookahead,
-                                                       max_track_speed=spec.track_speed_max))
-    guess = simulate(model, x0, follower, horizon, dt=min(0.25, horizon / spec.intervals))
+    dt = min(0.25, horizon / spec.intervals)
+    if spec.warm_start == "nmpc":
+        guess = _nmpc_warm_start(scenario, model, spec, x0, horizon, dt)
+        if spec.problem == "turn" and guess.success:
+            guess = _until_past(guess, model, path, s_exit)
+    else:
+        follower = PurePursuit(model, path, PursuitOptions(
+            speed=spec.speed, lookahead=spec.lookahead, max_track_speed=spec.track_speed_max))
+        guess = simulate(model, x0, follower, horizon, dt=dt)
     if not guess.success or guess.t[-1] < 0.5 * horizon:  # no usable warm start
         return problem, None
     return problem, Guess.from_result(guess)
+
+
+def _nmpc_warm_start(scenario: Scenario, model: Model, spec: OcpSpec, x0: np.ndarray,
+                     horizon: float, dt: float) -> Result:
+    """The closed-loop NMPC along the path at ``speed`` (not stopping), sampled every ``dt``."""
+    path = scenario.path
+    radius = 1.0 / max(float(np.max(np.abs(path.point(path.grid)[3]))), 1e-6)
+    options = MPCOptions(period=dt, horizon=max(1, round(4.0 / dt)), speed=spec.speed,
+                         track_speed_max=spec.track_speed_max,
+                         track_accel_max=spec.track_accel_max, margin=spec.margin,
+                         dolly_margin=spec.dolly_margin or None,
+                         design_radius=min(radius, 50.0))
+    controller = NMPC(model, path, scenario.mine, options,
+                      stop_progress=np.full(model.n_mbc, np.inf))
+    result = run_nmpc(model, controller, x0, horizon, scenario.mine)
+    m = result.metrics  # the route never "completes" (no stop): usable if it stayed clear
+    result.success = (result.stats["stop_reason"] == "completed"
+                      and m.get("min_clearance_m", 0.0) >= 0.0
+                      and (m["min_dolly_margin_m"] is None or m["min_dolly_margin_m"] >= 0.0))
+    return result
+
+
+def _until_past(result: Result, model: Model, path, s_exit: float) -> Result:
+    """``result`` cut at the first sample with every MBC 1 m past ``s_exit``."""
+    past = np.all(track(model, path, result.x).s > s_exit + 1.0, axis=1)
+    if not past.any():
+        return result
+    k = int(np.argmax(past)) + 1
+    return Result(result.t[:k], result.x[:k], result.u[:k], result.state_names,
+                  result.input_names)
 
 
 def _end_of_turn(path) -> float:
@@ -238,14 +285,15 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     nominal = scenario.load_model()
     model = optimizer_model(scenario, spec, nominal)
     say = progress or (lambda *args, **kwargs: None)
-    say(f"ocp: building {spec.problem} (warm start by pure pursuit)")
+    say(f"ocp: building {spec.problem} (warm start by {spec.warm_start})")
     try:
         problem, guess = build_problem(scenario, model, spec)
     except ValueError as exc:  # e.g. an initial state beyond the track limits
         raise scenario.error("initial", str(exc)) from exc
     say(f"ocp: solving with {spec.solver}, {spec.transcription}, {spec.intervals} intervals")
     result = solve(problem, spec.transcription_method(),
-                   SolverOptions(solver=spec.solver, max_iter=spec.max_iter), guess)
+                   SolverOptions(solver=spec.solver, max_iter=spec.max_iter,
+                                 hessian=spec.hessian), guess)
     result.metadata["ocp"] = dict(spec.values)
     result.metadata["model_file"] = str(scenario.model_file)
     result.metadata["scenario"] = scenario.to_dict()
