@@ -12,6 +12,7 @@ Run ``python benchmarks/bench_ocp.py`` (writes ``results/benchmarks/ocp.{json,md
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import common
@@ -77,19 +78,32 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     ----------
     argv : list of str, optional
         Command-line arguments (default ``sys.argv[1:]``): ``--out``, ``--quick`` (a smoke
-        test: the straight run by collocation with IPOPT only).
+        test: the straight run by collocation with IPOPT only), ``--problems NAME ...`` (re-run
+        only these: their rows replace theirs in an existing ``ocp.json``, the others are
+        kept, and the notes say which were re-run).
     """
-    args = common.base_parser(__doc__.splitlines()[0]).parse_args(argv)
-    problems = PROBLEMS[:1] if args.quick else PROBLEMS
+    parser = common.base_parser(__doc__.splitlines()[0])
+    parser.add_argument("--problems", nargs="+", choices=PROBLEMS, default=None,
+                        help="re-run only these problems, keeping the other rows")
+    args = parser.parse_args(argv)
+    problems = PROBLEMS[:1] if args.quick else tuple(args.problems or PROBLEMS)
     solvers = ("ipopt",) if args.quick else ("ipopt", "fatrop")
     rows = [row for name in problems
             for row in run_problem(name, solvers, not args.quick and name in SHOOTING)]
+    kept = []
+    if args.problems and (args.out / "ocp.json").is_file():
+        kept = [r for r in json.loads((args.out / "ocp.json").read_text())
+                if r["problem"] not in problems]
+    rows = sorted(kept + rows, key=lambda r: PROBLEMS.index(r["problem"]))
     notes = ["Multiple shooting is warm-started from the collocation solution; fatrop needs a "
              "stage-wise variable layout that `chs_ocp.ocp` does not build yet, so it has no "
              "ratio to IPOPT here.",
              "crosscut_turn_min_time: 3-MBC train, 10 m openings, collocation of the chain's "
              "free-body equations (DAE form) on the optimizer model (dolly smoothing 0.1 m/s); "
              "target <= 30 s with IPOPT on 2 cores."]
+    if kept:
+        notes.append(f"Re-run in this run: {', '.join(problems)}; the other rows are from the "
+                     "previous run.")
     common.write_results(args.out, "ocp", rows, COLUMNS, "Trajectory optimization",
                          {"quick": args.quick, "problems": list(problems),
                           "solvers": list(solvers)}, notes)
