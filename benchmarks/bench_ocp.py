@@ -100,7 +100,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
              "ratio to IPOPT here.",
              "crosscut_turn_min_time: 3-MBC train, 10 m openings, collocation of the chain's "
              "free-body equations (DAE form) on the optimizer model (dolly smoothing 0.1 m/s); "
-             "target <= 30 s with IPOPT on 2 cores."]
+             "target <= 30 s with IPOPT on 2 cores (solve: IPOPT alone; the warm start and the "
+             "re-simulations come on top)."]
     if kept:
         notes.append(f"Re-run in this run: {', '.join(problems)}; the other rows are from the "
                      "previous run.")

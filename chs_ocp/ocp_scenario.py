@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -206,6 +207,8 @@ def build_problem(scenario: Scenario, model: Model, spec: OcpSpec) -> tuple[OCP,
         follower = PurePursuit(model, path, PursuitOptions(
             speed=spec.speed, lookahead=spec.lookahead, max_track_speed=spec.track_speed_max))
         guess = simulate(model, x0, follower, horizon, dt=dt)
+    if guess.stats.get("stop_reason") == "interrupted":
+        raise KeyboardInterrupt  # Ctrl-C during the warm start: not a cold start
     if not guess.success or guess.t[-1] < 0.5 * horizon:  # no usable warm start
         return problem, None
     return problem, Guess.from_result(guess)
@@ -289,12 +292,19 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     try:
         problem, guess = build_problem(scenario, model, spec)
     except ValueError as exc:  # e.g. an initial state beyond the track limits
-        raise scenario.error("initial", str(exc)) from exc
+        named = re.search(r"\bOCP\.(\w+)|MPCOptions\.(\w+)", str(exc))
+        key = f"ocp.{next(g for g in named.groups() if g)}" if named else "initial"
+        raise scenario.error(key, str(exc)) from exc
+    if guess is None and spec.problem != "straight_run":
+        say(f"ocp: the {spec.warm_start} warm start is not usable (it stopped or touched a "
+            "pillar): a cold start")
+    result_warm_start = spec.warm_start if guess is not None else "none"
     say(f"ocp: solving with {spec.solver}, {spec.transcription}, {spec.intervals} intervals")
     result = solve(problem, spec.transcription_method(),
                    SolverOptions(solver=spec.solver, max_iter=spec.max_iter,
                                  hessian=spec.hessian), guess)
     result.metadata["ocp"] = dict(spec.values)
+    result.metadata["warm_start_used"] = result_warm_start
     result.metadata["model_file"] = str(scenario.model_file)
     result.metadata["scenario"] = scenario.to_dict()
     say(f"ocp: {result.message} (T = {result.metrics['final_time_s']:.2f} s, "
@@ -307,6 +317,8 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
         for key, plant in replays.items():
             say(f"ocp: {key.replace('_', ' ')}")
             sims[key], result.metrics[key] = replay(result, plant, layout=scenario.mine)
+            if sims[key].stats.get("stop_reason") == "interrupted":
+                raise KeyboardInterrupt  # Ctrl-C during the re-simulation
         check = result.metrics["resimulation"]
         if not check["success"] or check.get("min_clearance_m", 0.0) < 0.0:
             result.success = False  # e.g. a body cuts a pillar corner between two nodes

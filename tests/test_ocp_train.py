@@ -91,8 +91,8 @@ def crosscut_turn():
     model = optimizer_model(scenario, spec)
     problem, guess = build_problem(scenario, model, spec)
     assert guess is not None
-    res = solve(problem, spec.transcription_method(), SolverOptions(max_iter=spec.max_iter),
-                guess)
+    res = solve(problem, spec.transcription_method(),
+                SolverOptions(max_iter=spec.max_iter, hessian=spec.hessian), guess)
     return scenario, spec, model, problem, res
 
 
