@@ -28,7 +28,8 @@ Schema of ``[ocp]`` (SI units; every key optional unless marked)::
     duration = 60.0             # tracking: final time [s]
     lookahead = 4.0             # warm start: pure-pursuit lookahead [m]
     resimulate = true           # replay the optimal track speeds on the scenario's model
-    [ocp.optimizer_overrides]   # model overrides of the optimizer's model only (dotted keys)
+    [ocp.optimizer_overrides]   # model overrides of the optimizer's model only (dotted keys,
+                                # quoted or as nested tables, as [model_overrides])
     "smoothing.dolly_velocity" = 0.1
 
 The turn and tracking problems need a ``[path]`` (and the turn a ``[mine]``); the train starts
@@ -67,7 +68,7 @@ from chs_ocp.ocp import OCP, Guess, SolverOptions, TrackLimits, replay, solve
 from chs_ocp.ocp_problems import straight_run_problem, tracking_problem, turn_problem
 from chs_ocp.pathfollow import track
 from chs_ocp.results import Result
-from chs_ocp.scenario import Scenario
+from chs_ocp.scenario import Scenario, flatten_table
 from chs_ocp.simulate import simulate
 from chs_ocp.topview import figure_title, new_figure, save_png
 from chs_ocp.transcription import DirectCollocation, MultipleShooting, Transcription
@@ -173,7 +174,8 @@ def optimizer_model(scenario: Scenario, spec: OcpSpec, nominal: Model | None = N
     if not spec.optimizer_overrides:
         return scenario.load_model() if nominal is None else nominal
     return load_model(scenario.model_file,
-                      overrides={**scenario.model_overrides, **spec.optimizer_overrides})
+                      overrides={**scenario.model_overrides,
+                                 **flatten_table(spec.optimizer_overrides)})
 
 
 def build_problem(scenario: Scenario, model: Model, spec: OcpSpec) -> tuple[OCP, Guess | None]:

@@ -483,13 +483,13 @@ def _join(prefix: str, name: str) -> str:
     return f"{prefix}.{name}" if prefix else name
 
 
-def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, object]:
+def flatten_table(table: Mapping[str, Any], prefix: str = "") -> dict[str, object]:
     """Nested tables to dotted keys: ``{"terrain": {"mu_y": 0.6}}`` -> ``{"terrain.mu_y": 0.6}``."""
     flat: dict[str, object] = {}
     for name, value in table.items():
         key = _join(prefix, name)
         if isinstance(value, dict):
-            flat.update(_flatten(value, key))
+            flat.update(flatten_table(value, key))
         else:
             flat[key] = value
     return flat
@@ -571,7 +571,7 @@ def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = N
     if not model_file.is_file():
         raise reader.error("model", f"model file not found: {model_file}")
     run = reader.value(top, "", "run", reader.choice, enum=RunKind)
-    file_overrides = _flatten(reader.value(top, "", "model_overrides", reader.table,
+    file_overrides = flatten_table(reader.value(top, "", "model_overrides", reader.table,
                                            default={}))
     overrides = {**file_overrides, **model_sets}
 

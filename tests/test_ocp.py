@@ -168,3 +168,20 @@ def test_every_transcription_solves_the_double_integrator(method):
             assert sol.value(big_t) == pytest.approx(2.0, abs=1e-6)
         else:
             assert 4 / 9 - 1e-9 <= sol.value(energy) <= 4 / 9 * 1.02
+
+
+def test_optimizer_overrides_accept_nested_tables():
+    """``[ocp.optimizer_overrides]`` takes quoted dotted keys and nested tables alike (as
+    ``[model_overrides]``): both give the optimizer the same model."""
+    from pathlib import Path
+
+    from chs_ocp.ocp_scenario import ocp_spec, optimizer_model
+    from chs_ocp.scenario import load_scenario
+
+    path = Path(__file__).resolve().parents[1] / "problems" / "crosscut_turn_min_time.toml"
+    quoted = load_scenario(path)
+    nested = load_scenario(path, {"ocp.optimizer_overrides":
+                                  {"smoothing": {"dolly_velocity": 0.1}}})
+    models = [optimizer_model(s, ocp_spec(s)) for s in (quoted, nested)]
+    assert models[0].params == models[1].params
+    assert models[1].params.smoothing.dolly_velocity == 0.1
