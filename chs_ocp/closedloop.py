@@ -20,9 +20,8 @@ from chs_ocp.clearance import exact_clearances
 from chs_ocp.mine import MineLayout
 from chs_ocp.model import Model
 from chs_ocp.mpc import NMPC
-from chs_ocp.pathfollow import path_metrics, track
+from chs_ocp.pathfollow import run_closed_loop
 from chs_ocp.results import Result
-from chs_ocp.simulate import SimOptions, simulate
 
 __all__ = ["NoiseSpec", "NoisySensor", "run_nmpc"]
 
@@ -147,7 +146,8 @@ def run_nmpc(
     Returns
     -------
     Result
-        The simulation, ``kind = "mpc"``, with outputs ``ey_i``, ``epsi_i``,
+        The simulation, ``kind = "mpc"``, with outputs ``s_i``, ``ey_i``, ``epsi_i``
+        (:func:`chs_ocp.pathfollow.run_closed_loop`),
         ``clearance_mbc_i``, ``clearance_pig_i`` (with a layout), ``mpc_solve_time_s``,
         ``mpc_iterations``, ``mpc_max_slack_m``, ``mpc_fallback`` (0 none, 1 shifted plan,
         2 stop); metrics of :func:`chs_ocp.pathfollow.path_metrics` plus
@@ -167,21 +167,17 @@ def run_nmpc(
                                          f"{last.status[:24]:24s} fallbacks "
                                          f"{controller.fallbacks}"))
 
-    result = simulate(plant, x0, sensor, t_final, dt=period,
-                      options=SimOptions(reltol=1e-6, abstol=1e-8), progress=report)
+    result = run_closed_loop(plant, controller.path, sensor, x0, t_final, dt=period,
+                             layout=layout, progress=report)
     result.kind = "mpc"
-    e = track(plant, controller.path, result.x)
-    for i in range(plant.n_mbc):
-        result.outputs[f"ey_{i + 1}"] = e.lateral[:, i]
-        result.outputs[f"epsi_{i + 1}"] = e.heading_err[:, i]
     if layout is not None:
         clearances = exact_clearances(plant, layout, result.x)
         result.outputs.update({k: v for k, v in clearances.items() if k != "min_clearance"})
     result.outputs.update(_log_outputs(controller, result.t.size))
-    metrics = path_metrics(result, plant, controller.path, layout=layout)
+    metrics = dict(result.metrics)
     metrics.update(controller.statistics())
     stop = controller.stop_progress
-    final = e.s[-1]
+    final = np.array([result.outputs[f"s_{i + 1}"][-1] for i in range(plant.n_mbc)])
     completed = bool(stop is not None and np.all(final >= stop - route_tolerance))
     margin = metrics.get("min_dolly_margin_m")
     metrics.update({

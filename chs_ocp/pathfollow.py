@@ -142,7 +142,7 @@ def offset_state(model: Model, path: Reference, x, offset: float = 0.0,
 
 
 def path_metrics(result: Result, model: Model, path: Reference, band: float = 0.03,
-                 layout: MineLayout | None = None) -> dict:
+                 layout: MineLayout | None = None, errors: PathErrors | None = None) -> dict:
     """Path-following metrics of a run (those the NMPC reports, and settling).
 
     Parameters
@@ -159,6 +159,8 @@ def path_metrics(result: Result, model: Model, path: Reference, band: float = 0.
         The mine: adds ``min_clearance_m`` and ``min_clearance_per_body_m``
         (:func:`chs_ocp.runs.clearance_metrics`, exact signed clearances; negative:
         penetrating).
+    errors : PathErrors, optional
+        ``track(model, path, result.x)`` if already computed.
 
     Returns
     -------
@@ -169,7 +171,7 @@ def path_metrics(result: Result, model: Model, path: Reference, band: float = 0.
         ``min_dolly_margin_m`` (smallest distance of a dolly to a travel limit; None for one
         MBC), ``max_track_speed_m_s``, ``success``.
     """
-    e = track(model, path, result.x)
+    e = track(model, path, result.x) if errors is None else errors
     settle = []
     for col in e.lateral.T:
         outside = np.nonzero(np.abs(col) > band)[0]
@@ -208,6 +210,7 @@ def run_closed_loop(
     dt: float = 0.05,
     band: float = 0.03,
     layout: MineLayout | None = None,
+    progress=None,
 ) -> Result:
     """Simulate a path-following controller on the nonlinear model.
 
@@ -229,22 +232,25 @@ def run_closed_loop(
         Settling band [m] of :func:`path_metrics`.
     layout : MineLayout, optional
         Mine of the clearance metrics.
+    progress : callable, optional
+        ``progress(step, t, t_final)`` of :func:`chs_ocp.simulate.simulate`.
 
     Returns
     -------
     Result
-        With ``ey_i`` and ``epsi_i`` added to its outputs and :func:`path_metrics` as its
-        ``metrics``.
+        With ``s_i`` (progress along the path [m]), ``ey_i`` and ``epsi_i`` added to its
+        outputs and :func:`path_metrics` as its ``metrics``.
     """
     if hasattr(controller, "reset"):
         controller.reset()
     res = simulate(model, x0, controller, t_final, dt=dt,
-                   options=SimOptions(reltol=1e-6, abstol=1e-8))
+                   options=SimOptions(reltol=1e-6, abstol=1e-8), progress=progress)
     e = track(model, path, res.x)
     for i in range(model.n_mbc):
+        res.outputs[f"s_{i + 1}"] = e.s[:, i]
         res.outputs[f"ey_{i + 1}"] = e.lateral[:, i]
         res.outputs[f"epsi_{i + 1}"] = e.heading_err[:, i]
-    res.metrics = path_metrics(res, model, path, band, layout)
+    res.metrics = path_metrics(res, model, path, band, layout, errors=e)
     return res
 
 
