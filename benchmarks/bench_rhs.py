@@ -7,13 +7,16 @@ compiled with CasADi code generation + ``-O2`` and loaded with ``casadi.external
 Per variant: the time of one call ``f(x, u)`` from Python with DM inputs (call overhead
 included), the cost per evaluation inside ``f.map(1000)`` (pure evaluation), the time of one
 call of the Jacobian ``f.jacobian()``, and the largest relative error of the right tractive
-effort ``F_R_1`` (``model.outputs()``) against the closed form over a grid of slips.
+effort ``F_R_1`` (``model.outputs()``) over a grid of slips against an independent reference:
+adaptive quadrature (``scipy.integrate.quad``) of eq. 4.16 with the pressure of eqs. 4.5-4.11
+and the model's regularized slip ``|V_t - V| / sqrt(V_t^2 + eps^2)`` (README, errata).
 
 Run ``python benchmarks/bench_rhs.py`` (writes ``results/benchmarks/rhs.{json,md,meta.json}``).
 """
 
 from __future__ import annotations
 
+import math
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -21,6 +24,7 @@ from typing import Any
 import casadi as ca
 import common
 import numpy as np
+from scipy.integrate import quad
 
 from chs_ocp import Model, load_model
 
@@ -76,6 +80,38 @@ def tractive_effort_on_grid(model: Model, x: np.ndarray, u: np.ndarray) -> np.nd
     """``F_R_1`` of ``model.outputs()`` at every column of ``(x, u)``."""
     h = model.outputs()
     return np.asarray(h.map(x.shape[1])(x=x, u=u)["F_R_1"]).ravel()
+
+
+def quadrature_effort(model: Model, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``F_R_1`` by adaptive quadrature of eq. 4.16, independent of ``chs_ocp.terrain``.
+
+    One MBC without pin loads: the right track's pressure is ``p(x)/(2 w) + P_R/(l w)`` with
+    ``P_f, P_r`` of eqs. 4.5-4.6 and ``P_R = -W e_y / B`` (4.8); the shear displacement is
+    ``j = |i| (l/2 - sign(V_t) x)`` (4.15) with the model's regularized slip.
+    """
+    mbc, terrain = model.params.mbcs[0], model.params.terrain
+    length, width, eps = mbc.track_length, mbc.track_width, model.params.smoothing.velocity
+    weight = mbc.mass * 9.80665
+    p_front = weight / length + 6.0 / length**2 * weight * mbc.cg_offset_x
+    p_rear = weight / length - 6.0 / length**2 * weight * mbc.cg_offset_x
+    couple = -weight * mbc.cg_offset_y / mbc.tread
+    tan_phi = math.tan(math.radians(terrain.friction_angle_deg))
+    out = []
+    for column in range(x.shape[1]):
+        vx, omega = x[3, column], x[5, column]
+        vt, v = u[0, column], vx + 0.5 * mbc.tread * omega
+        slip = abs(vt - v) / math.hypot(vt, eps)
+        direction = math.copysign(1.0, vt)
+
+        def integrand(s: float, slip=slip, direction=direction) -> float:
+            line = (p_front - p_rear) / length * s + 0.5 * (p_front + p_rear)  # 4.2
+            sigma = line / (2.0 * width) + couple / (length * width)  # 4.10
+            j = slip * (0.5 * length - direction * s)
+            return (terrain.cohesion + sigma * tan_phi) * -math.expm1(-j / terrain.shear_modulus)
+
+        integral = quad(integrand, -0.5 * length, 0.5 * length, epsabs=0.0, epsrel=1e-13)[0]
+        out.append(math.copysign(width * integral, vt - v))
+    return np.array(out)
 
 
 def timing_closures(
@@ -144,7 +180,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     models = variants(base, nodes)
     point = typical_point(base)
     grid_x, grid_u, slips = slip_grid(base, 21 if quick else 400)
-    reference = tractive_effort_on_grid(models["closed_form"], grid_x, grid_u)
+    reference = quadrature_effort(base, grid_x, grid_u)
 
     rows: list[dict[str, Any]] = []
     fns: dict[str, Any] = {}

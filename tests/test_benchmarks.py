@@ -73,8 +73,11 @@ def test_bench_rhs_quick(bench, tmp_path):
         {"variant", "eval_us_median", "eval_us_iqr", "jac_us_median", "max_rel_err"},
     )
     by_variant = {r["variant"]: r for r in rows}
-    assert by_variant["closed_form"]["max_rel_err"] == 0.0
-    assert 0.0 < by_variant["gauss8"]["max_rel_err"] < 0.1
+    # against adaptive quadrature of eq. 4.16 (1e-13): the closed form is exact to round-off
+    # (the design's 1e-6 target), 8-node Gauss is not
+    assert by_variant["closed_form"]["max_rel_err"] < 1e-9
+    assert 1e3 * by_variant["closed_form"]["max_rel_err"] < by_variant["gauss8"]["max_rel_err"]
+    assert by_variant["gauss8"]["max_rel_err"] < 0.1
     compiled = [r for r in rows if r["compiled"]]
     if sys.modules["common"].c_compiler() is not None:
         assert compiled and compiled[0]["max_abs_diff_vs_interpreted"] < 1e-9

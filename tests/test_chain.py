@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from reference_chain import ReferenceChain, traction
+from scipy.optimize import brentq
 
 import chs_ocp as chs
 from chs_ocp.chain import END_ZONE_DECAY, end_zone_friction, exact_accelerations
@@ -214,20 +216,50 @@ def test_single_mbc_chain_is_the_one_mbc_model():
     assert set(single.output_names) >= {"F_R_1", "M_r_1", "slip_L_1", "dolly_residual"}
 
 
+def straight_train_speed(model, track_speed: float) -> float:
+    """Steady speed of a straight train, independently of the package: the tractive efforts
+    of all tracks (eq. 4.16 by quadrature, tests/reference_chain.py) balance the longitudinal
+    resistance of the whole train's weight (4.18: mu_x times the weight of the MBCs, pigs and
+    dollies, which all rest on the tracks); the pin and dolly forces are internal."""
+    p = model.params
+    ref = ReferenceChain(p)
+    _, links = ref.configure(model.initial_state())
+    pressures = ref.pressures(links)
+    weight = (sum(m.mass for m in p.mbcs) + p.n_pig * p.pig.mass
+              + (p.n_mbc - 1) * p.dolly.mass) * chs.GRAVITY
+
+    def balance(v):
+        return sum(traction(p.terrain, m, pr.right, track_speed, v, 0.0)
+                   + traction(p.terrain, m, pr.left, track_speed, v, 0.0)
+                   for m, pr in zip(p.mbcs, pressures, strict=True)) - p.terrain.mu_x * weight
+
+    return brentq(balance, 0.5 * track_speed, track_speed, xtol=1e-14)
+
+
 def test_straight_train_stays_straight():
-    """Equal track speeds: no yaw, no lateral motion, the dollies (nearly) still.
+    """Equal track speeds: no yaw, no lateral motion, the dollies (nearly) still, and the
+    train at the speed where traction balances the longitudinal resistance.
 
     The load differences between the MBCs leave a force on each dolly below its Coulomb
     capacity mu (m_D + m_P/2) g, so the exact model keeps the dollies still; the smoothed
-    sign lets them creep like a viscous damper, slower than 0.1 % of the train speed.
+    sign lets them creep like a viscous damper, slower than 0.1 % of the train speed. The
+    steady slip is 0.18 % (1.05 mm/s): the mean MBC speed must match the independent
+    balance to 2 % of that (the MBCs' traction slopes differ by their pressure slopes), and
+    each MBC within the dollies' creep, so a missing resistance (slip 0) fails by 50x.
     """
     res = chs.simulate(TRAIN, TRAIN.initial_state(), [0.6] * 6, 30.0)
     assert res.success, res.message
     for j in range(1, 4):
         assert np.max(np.abs(res.state(f"Y_{j}"))) < 1e-9
         assert np.max(np.abs(res.state(f"theta_{j}"))) < 1e-9
-    speed = res.state("vx_1")[-1]
-    assert speed == pytest.approx(0.6, rel=0.01)
+    steady = straight_train_speed(TRAIN, 0.6)
+    slip_speed = 0.6 - steady
+    assert slip_speed == pytest.approx(1.05e-3, rel=0.05)  # the resistance does matter
+    speeds = np.array([res.state(f"vx_{j}")[-1] for j in (1, 2, 3)])
+    assert abs(speeds.mean() - steady) < 0.02 * slip_speed
+    creep = sum(abs(res.outputs[f"v_D_{k}"][-1]) for k in (2, 3))
+    assert np.max(np.abs(speeds - steady)) < creep + 0.02 * slip_speed
+    speed = speeds[0]
     d = TRAIN.params.dolly
     capacity = d.friction * (d.mass + 0.5 * TRAIN.params.pig.mass) * chs.GRAVITY
     for k in (2, 3):

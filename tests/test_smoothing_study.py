@@ -84,14 +84,24 @@ def test_smoothed_turns_faster_near_straight(near_straight):
     assert rates[0] > 1.5 * exact  # tens of percent of error at eps = 0.01 m/s
 
 
-def test_default_within_two_percent_in_a_turn():
-    """At the recommended default the yaw rate at ratio 0.6 is within 2% (also at 0.5 m/s)."""
-    for speed in (1.0, 0.5):
-        u = np.array([speed, 0.6 * speed])
+@pytest.mark.parametrize("speed", [1.0, 0.5])
+def test_default_within_two_percent_in_a_turn(speed):
+    """The README's claim at its worst case: at the default eps the steady yaw rate and the
+    turning radius are within 2 % of the exact (Coulomb) model for track-speed ratios up to
+    0.8, at 1 and 0.5 m/s; the error grows towards straight running, so 0.8 is the worst
+    ratio of the claim (measured 0.47 % at 1 m/s, 1.8 % at 0.5 m/s), and at 0.9 it is no
+    longer within 2 % (6.9 % and 18 %: the claim stops at 0.8 for a reason)."""
+    errors = {}
+    for ratio in (0.6, 0.8, 0.9):
+        u = np.array([speed, ratio * speed])
         x, residual = steady_state(model(DEFAULT_EPS), u)
         exact, residual_exact = steady_state(model(DEFAULT_EPS).exact(), u, x)
         assert max(residual, residual_exact) < ROOT_TOL
-        assert abs(x[5] - exact[5]) / exact[5] < 0.02
+        radius, radius_exact = (np.hypot(v[3], v[4]) / v[5] for v in (x, exact))
+        errors[ratio] = max(abs(x[5] - exact[5]) / exact[5],
+                            abs(radius - radius_exact) / radius_exact)
+    assert errors[0.6] < errors[0.8] < 0.02
+    assert errors[0.9] > 0.02
 
 
 def test_rk4_step_limit_of_a_real_eigenvalue():
