@@ -7,6 +7,8 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from scipy.integrate import quad
+from scipy.optimize import brentq
 
 import chs_ocp as chs
 from chs_ocp.clearance import exact_clearances
@@ -21,33 +23,115 @@ MBC = chs.load_model("models/mbc_coal_dust.toml")
 LIMITS = TrackLimits(speed=1.0, acceleration=0.5)
 
 
-def steady_slip(model, speed):
-    """Steady straight-running slip at track speed ``speed`` (independent steady solve)."""
-    x, residual = chs.steady_state(model, [speed, speed], model.initial_state(speed=speed))
-    assert residual < 1e-8
-    return 1.0 - x[3] / speed
+STANDARD_GRAVITY = 9.80665  # [m/s^2]
 
 
-def test_straight_run_matches_analytic_minimum_time():
-    """Rest to rest over D with |V_t| <= v, |dV_t/dt| <= a: T = v/a + D / (v (1 - i)).
+def straight_slip(model, force_per_track):
+    """Slip of a straight-running MBC whose tracks each develop ``force_per_track`` [N].
 
-    The bang-coast-bang optimum switches between grid points, so the transcription's time
-    converges like 1/intervals: the Richardson extrapolation of two grids is compared. The
-    finer grid is warm-started from the coarser solution.
+    Independent of :mod:`chs_ocp.terrain`: the pressure under each track of one MBC with its CG
+    at the centre and no pins is uniform, ``sigma = W / (2 l w)`` (eqs. 4.2-4.11); the tractive
+    effort of a forward-running track (``sign(V_t) = 1``) is eq. 4.16,
+    ``F(i) = w int_{-l/2}^{l/2} (c + sigma tan phi) (1 - exp(-i (l/2 - x) / K)) dx``, evaluated
+    by adaptive quadrature; the slip is its root ``F(i) = force_per_track`` (Brent).
     """
-    distance = 20.0
-    problem = straight_run_problem(MBC, distance, LIMITS)
-    times, guess = [], None
+    mbc, terrain = model.params.mbcs[0], model.params.terrain
+    assert model.n_mbc == 1 and mbc.cg_offset_x == mbc.cg_offset_y == 0.0
+    length, width = mbc.track_length, mbc.track_width
+    sigma = mbc.mass * STANDARD_GRAVITY / (2 * length * width)
+    shear_max = terrain.cohesion + sigma * math.tan(terrain.friction_angle)
+
+    def effort(slip):
+        def shear(x):
+            return shear_max * -math.expm1(-slip * (length / 2 - x) / terrain.shear_modulus)
+
+        return width * quad(shear, -length / 2, length / 2, epsabs=0.0, epsrel=1e-13)[0]
+
+    assert 0.0 < force_per_track < effort(1.0)
+    return brentq(lambda slip: effort(slip) - force_per_track, 0.0, 1.0, xtol=1e-15)
+
+
+def straight_run_minimum_time(model, distance, limits):
+    """Minimum rest-to-rest time over ``distance`` with slip, and without (``i = 0``) [s].
+
+    With ``|V_t| <= v``, ``|dV_t/dt| <= a`` the track speeds are bang-coast-bang: up at ``a``
+    for ``v/a``, at ``v`` for ``T_c``, down at ``a``. The MBC's ground speed is ``V_t (1 - i)``
+    (eq. 4.14) with the slip at which the two tracks overcome the longitudinal resistance
+    ``R = mu_x W`` (eq. 4.18) and, on the ramps, the inertia: per track
+    ``F = R/2 + m a (1 - i)/2`` up, ``R/2 - m a (1 - i)/2`` down (the ground acceleration is
+    ``a (1 - i)`` at constant slip), ``R/2`` at the constant speed. (The slip settles in
+    ``m V_t / (2 dF/di)``, under 3 ms: quasi-steady.) So
+    ``D = (1 - i_up) v^2/(2a) + (1 - i_s) v T_c + (1 - i_down) v^2/(2a)`` and
+    ``T = 2 v/a + T_c``; to first order in the slip ``T = v/a + D / (v (1 - i_s))``.
+    """
+    mbc, terrain = model.params.mbcs[0], model.params.terrain
+    v, a = limits.speed, limits.acceleration
+    resistance = terrain.mu_x * mbc.mass * STANDARD_GRAVITY / 2  # per track
+
+    def ramp_slip(sign):
+        slip = 0.0
+        for _ in range(20):  # fixed point of i = slip(R/2 + sign m a (1 - i)/2): contracts fast
+            slip = straight_slip(model, resistance + sign * mbc.mass * a * (1 - slip) / 2)
+        return slip
+
+    slip, up, down = straight_slip(model, resistance), ramp_slip(1.0), ramp_slip(-1.0)
+    coast = (distance - (2 - up - down) * v**2 / (2 * a)) / ((1 - slip) * v)
+    return 2 * v / a + coast, v / a + distance / v
+
+
+def arrival_time(res, distance):
+    """Time of the first grid node from which the MBC stays at rest at ``distance`` [s].
+
+    The transcribed optimum may end with idle intervals at rest (the rest-to-rest terminal
+    condition is reached at a node before the last); the time it arrives is the answer of the
+    continuous problem, approached from above.
+    """
+    x0 = res.x[0, 0]
+    rest = ((np.abs(res.x[:, 0] - x0 - distance) < 1e-3) & (np.abs(res.x[:, 3]) < 1e-3)
+            & np.all(np.abs(res.u) < 1e-3, axis=1))
+    moving = np.flatnonzero(~rest)
+    assert rest[-1] and moving.size
+    return float(res.t[moving[-1] + 1])
+
+
+STRAIGHT_DISTANCE = 20.0  # [m], as problems/straight_run.toml
+
+
+@pytest.fixture(scope="module")
+def straight_runs():
+    """The straight run solved on 44 (as problems/straight_run.toml) and 88 intervals, the
+    finer grid warm-started from the coarser solution: ``{intervals: result}``."""
+    problem = straight_run_problem(MBC, STRAIGHT_DISTANCE, LIMITS)
+    out, guess = {}, None
     for intervals in (44, 88):
-        res = solve(problem, DirectCollocation(intervals=intervals), guess=guess)
-        assert res.success, res.message
-        times.append(res.metrics["final_time_s"])
-        guess = Guess.from_result(res)
-    extrapolated = 2 * times[1] - times[0]
-    slip = steady_slip(MBC, LIMITS.speed)
-    analytic = LIMITS.speed / LIMITS.acceleration + distance / (LIMITS.speed * (1 - slip))
-    assert extrapolated == pytest.approx(analytic, rel=3e-3)
-    assert times[1] < times[0]  # refining the grid can only help a minimum-time problem
+        out[intervals] = solve(problem, DirectCollocation(intervals=intervals), guess=guess)
+        assert out[intervals].success, out[intervals].message
+        guess = Guess.from_result(out[intervals])
+    return out
+
+
+def test_straight_run_matches_the_minimum_time_with_slip(straight_runs):
+    """Rest to rest over 20 m, ``|V_t| <= 1 m/s``, ``|dV_t/dt| <= 0.5 m/s^2``: the arrival time
+    matches the bang-coast-bang minimum time with the slip that overcomes the longitudinal
+    resistance (eqs. 4.14, 4.16, 4.18; :func:`straight_run_minimum_time`).
+
+    Known answer: slip 0.182 % at the speed limit (0.359 % accelerating, 0.026 % braking),
+    T = 22.0366 s; without slip T = 22.0000 s, so the slip effect is 0.0366 s. The discrete
+    optimum (piecewise-constant track accelerations) can only arrive later than the continuous
+    one and converges to it at second order (measured: 0.0119 s late on 44 intervals,
+    0.0032 s on 88): the Richardson extrapolation of the two grids is 2.5e-4 s from the known
+    answer. The tolerance, 0.004 s, is a ninth of the slip effect: the test fails without slip
+    or without the longitudinal resistance (whose slip it is).
+    """
+    with_slip, without = straight_run_minimum_time(MBC, STRAIGHT_DISTANCE, LIMITS)
+    assert with_slip - without > 0.03  # [s] the effect the test must resolve
+    arrivals = [arrival_time(straight_runs[n], STRAIGHT_DISTANCE) for n in (44, 88)]
+    # discrete controls cannot beat the continuous optimum (1e-4 s: IPOPT's tolerance and the
+    # collocation error), and a finer grid can only help
+    assert with_slip - 1e-4 < arrivals[1] < arrivals[0]
+    extrapolated = (4 * arrivals[1] - arrivals[0]) / 3  # error O(h^2)
+    assert extrapolated == pytest.approx(with_slip, abs=0.004)
+    res = straight_runs[88]
     assert np.max(np.abs(res.u)) <= LIMITS.speed + 1e-6
     for name in MBC.input_names:
         assert np.max(np.abs(res.outputs[f"a_{name}"])) <= LIMITS.acceleration + 1e-6
@@ -62,19 +146,26 @@ def crosscut_case(width=6.0):
     return layout, path, s_exit, x0
 
 
-def solve_turn(method, width=6.0, margin=0.1, warm=None):
+def solve_turn(method, width=6.0, margin=0.1, warm=None, hessian="exact"):
     layout, path, s_exit, x0 = crosscut_case(width)
     problem = turn_problem(MBC, layout, path, x0, np.full(2, 0.5), LIMITS, s_exit, margin)
     if warm is None:
         follower = PurePursuit(MBC, path, PursuitOptions(speed=0.5, lookahead=3.0))
         warm = chs.simulate(MBC, x0, follower, 30.0, dt=0.25)
-    return layout, solve(problem, method, SolverOptions(max_iter=400), Guess.from_result(warm))
+    return layout, solve(problem, method, SolverOptions(max_iter=400, hessian=hessian),
+                         Guess.from_result(warm))
 
 
-def test_one_mbc_turn_into_crosscut_and_resimulation():
+@pytest.fixture(scope="module")
+def one_mbc_turn():
+    """``(layout, result)``: the one-MBC turn into the 6 m crosscut by collocation, 40 intervals."""
+    return solve_turn(DirectCollocation(intervals=40))
+
+
+def test_one_mbc_turn_into_crosscut_and_resimulation(one_mbc_turn):
     """Minimum-time turn of one MBC into a 6 m crosscut: clear of the pillars by the margin,
     and the simulator driven by the optimal track speeds reproduces the trajectory."""
-    layout, res = solve_turn(DirectCollocation(intervals=40))
+    layout, res = one_mbc_turn
     assert res.success, res.message
     clear = exact_clearances(MBC, layout, res.x)["min_clearance"]
     assert np.min(clear) >= 0.1 - 0.01  # the smooth constraint is conservative
@@ -89,17 +180,30 @@ def test_one_mbc_turn_into_crosscut_and_resimulation():
     assert np.min(exact_clearances(MBC, layout, sim.x)["min_clearance"]) > 0.0
 
 
-@pytest.mark.slow
-def test_multiple_shooting_and_collocation_agree():
-    """The same turn by multiple shooting (RK4) and by collocation: minimum times within 1 %.
+def test_multiple_shooting_and_collocation_agree(one_mbc_turn):
+    """The one-MBC turn by multiple shooting (RK4, 80 steps per interval) and by collocation
+    (Radau, degree 3), both on 40 intervals: the same minimum time, to 0.1 %.
+
+    Both transcribe the same problem with the same control parametrization (track
+    accelerations constant on the same 40 intervals of T/40) and the same constraints at the
+    same nodes: they differ only in how the dynamics are integrated across an interval (RK4
+    steps of 4.7 ms, within the stable RK4 step of the smoothed model, 8.3 ms in the README,
+    against the collocation polynomial), so their optima differ by the integration errors
+    alone: measured 14.9648 s (collocation) and 14.9654 s (multiple shooting), 0.004 %. The
+    tolerance, 0.1 %, is 25 times that, and below what a wrong transcription would give: the
+    optimum moves by 0.23 % between 20 and 40 intervals (14.999 s against 14.965 s), and the
+    local optimum from the scenario's warm start lies 0.6 % away (14.88 s).
 
     Multiple shooting is warm-started from the collocation solution (from the pure-pursuit
-    guess, its RK4 sensitivities through the stiff smoothed friction lead IPOPT astray).
+    guess, its RK4 sensitivities through the stiff smoothed friction lead IPOPT astray), with
+    IPOPT's limited-memory Hessian: the exact one through 3200 RK4 steps costs about 10 s per
+    iteration (190 s in all) and finds the same optimum (to 1e-7 s) as L-BFGS does in 25 s.
     """
-    _, col = solve_turn(DirectCollocation(intervals=40))
-    _, ms = solve_turn(MultipleShooting(intervals=40, substeps=80), warm=col)
+    _, col = one_mbc_turn
+    _, ms = solve_turn(MultipleShooting(intervals=40, substeps=80), warm=col,
+                       hessian="limited-memory")
     assert col.success and ms.success, (col.message, ms.message)
-    assert ms.metrics["final_time_s"] == pytest.approx(col.metrics["final_time_s"], rel=0.01)
+    assert ms.metrics["final_time_s"] == pytest.approx(col.metrics["final_time_s"], rel=1e-3)
 
 
 def test_infeasible_turn_reports_the_violated_constraint():
@@ -110,9 +214,12 @@ def test_infeasible_turn_reports_the_violated_constraint():
     assert res.metrics["constraint_violation"]["clearance to the pillars"] > 1e-3
 
 
-def test_cli_optimize_writes_results_and_reports_infeasibility(tmp_path, capsys):
+def test_cli_optimize_writes_results_and_reports_infeasibility(tmp_path, capsys,
+                                                                straight_runs):
     """`chs-ocp optimize`: exit 0 with the result files; an infeasible turn exits 1 with the
-    violated constraint named, not a traceback."""
+    violated constraint named, not a traceback. `problems/straight_run.toml` states the
+    straight run of :func:`test_straight_run_matches_the_minimum_time_with_slip` on 44
+    intervals: the same optimum."""
     import json
 
     from chs_ocp.cli import main
@@ -121,7 +228,9 @@ def test_cli_optimize_writes_results_and_reports_infeasibility(tmp_path, capsys)
     assert main(["optimize", "problems/straight_run.toml", "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] and summary["kind"] == "ocp"
-    assert summary["metrics"]["final_time_s"] > 20.0  # at least distance / speed limit
+    # the same NLP from the same start, solved by IPOPT to 1e-6: equal far below 1e-6 s
+    assert summary["metrics"]["final_time_s"] == pytest.approx(
+        straight_runs[44].metrics["final_time_s"], abs=1e-6)
     for name in ("result.npz", "path.png", "speeds.png", "animation.gif"):
         assert (out / name).stat().st_size > 0
     narrow = tmp_path / "narrow"

@@ -1,4 +1,7 @@
-"""Trajectory optimization of the 3-MBC train: the DAE form, path tracking, the crosscut turn."""
+"""Trajectory optimization of the 3-MBC train: the DAE form, path tracking.
+
+The minimum-time crosscut turn of the train (the README's headline) is in test_ocp_headline.py.
+"""
 
 from __future__ import annotations
 
@@ -6,12 +9,11 @@ import numpy as np
 import pytest
 
 import chs_ocp as chs
-from chs_ocp.clearance import exact_clearances
 from chs_ocp.guidance import PurePursuit, PursuitOptions
 from chs_ocp.mine import MineLayout, path_entry_to_crosscut
-from chs_ocp.ocp import OCP, Guess, SolverOptions, TrackLimits, replay, solve
+from chs_ocp.ocp import OCP, Guess, SolverOptions, TrackLimits, solve
 from chs_ocp.ocp_problems import tracking_problem
-from chs_ocp.ocp_scenario import build_problem, ocp_spec, optimizer_model
+from chs_ocp.ocp_scenario import ocp_spec
 from chs_ocp.path import Path, Straight, place_train
 from chs_ocp.pathfollow import offset_state, track
 from chs_ocp.scenario import load_scenario
@@ -19,9 +21,6 @@ from chs_ocp.transcription import DirectCollocation
 
 MBC = chs.load_model("models/mbc_coal_dust.toml")
 TRAIN = chs.load_model("models/chs_3mbc.toml")
-SMOOTH_TRAIN = chs.load_model("models/chs_3mbc.toml",
-                              overrides={"smoothing.dolly_velocity": 0.1})
-"""The optimizer's model of the problem scenarios (crosscut_turn_min_time.toml)."""
 LIMITS = TrackLimits(speed=1.0, acceleration=0.5)
 
 
@@ -81,43 +80,6 @@ def test_tracking_quadrature_converges():
     optimal cost by little (second order), far less than the cost itself."""
     costs = [straight_tracking(intervals=n)[1].cost for n in (20, 40)]
     assert costs[1] == pytest.approx(costs[0], rel=0.05)
-
-
-@pytest.fixture(scope="module")
-def crosscut_turn():
-    """The `crosscut_turn_min_time` scenario solved (optimizer model, problem, result)."""
-    scenario = load_scenario("problems/crosscut_turn_min_time.toml")
-    spec = ocp_spec(scenario)
-    model = optimizer_model(scenario, spec)
-    problem, guess = build_problem(scenario, model, spec)
-    assert guess is not None
-    res = solve(problem, spec.transcription_method(),
-                SolverOptions(max_iter=spec.max_iter, hessian=spec.hessian), guess)
-    return scenario, spec, model, problem, res
-
-
-@pytest.mark.slow
-def test_crosscut_turn_of_the_train_and_its_resimulation(crosscut_turn):
-    """Minimum-time 90 deg turn of the 3-MBC train into a 10 m crosscut: every body clear of
-    the pillars by the margin; the simulator driven by the optimal track speeds reproduces the
-    trajectory on the optimizer's model (transcription error) and stays clear of the pillars
-    on the nominal model too (modelling error of the larger dolly smoothing)."""
-    scenario, spec, model, _, res = crosscut_turn
-    assert res.success, res.message
-    clear = exact_clearances(model, scenario.mine, res.x)["min_clearance"]
-    assert np.min(clear) >= spec.margin - 0.01
-    assert np.min(clear) < spec.margin + 0.1  # active: the minimum-time turn hugs a corner
-    # no faster than the last MBC covering its distance at the track-speed limit
-    travelled = np.hypot(*(res.x[-1, 12:14] - res.x[0, 12:14]))
-    assert res.metrics["final_time_s"] > travelled / spec.track_speed_max
-    _, same = replay(res, model, layout=scenario.mine)
-    assert same["success"], same["message"]
-    assert max(same["max_position_error_m"]) < 0.2  # [m] over about 55 s, 40 intervals
-    assert same["min_clearance_m"] > 0.0
-    _, nominal = replay(res, scenario.load_model(), layout=scenario.mine)
-    assert nominal["success"], nominal["message"]
-    assert max(nominal["max_position_error_m"]) < 0.3  # [m]
-    assert nominal["min_clearance_m"] > 0.0
 
 
 @pytest.mark.slow

@@ -1,0 +1,125 @@
+"""The README's headline trajectory optimization in the default run: the 3-MBC crosscut turn.
+
+`problems/crosscut_turn_min_time.toml` is solved once for the module, as `chs-ocp optimize` does
+it (:func:`chs_ocp.ocp_scenario.run_ocp`: the closed-loop NMPC warm start, IPOPT to convergence,
+the re-simulations on the nominal model and on the optimizer's), and the README's figures are
+checked against it.
+
+Spread of the figures (measured on a 2-core machine; IPOPT converges to the same final time to
+1e-9 at tol 1e-6 and 1e-8, so what varies is the local optimum found): with the NMPC warm start
+at 0.80, 0.83, 0.84 and 0.85 m/s (the scenario's), the final time is 55.3116, 55.3095, 55.3100
+and 55.3048 s (spread 0.012 %); the open-loop re-simulation over 55 s amplifies the small
+differences between these optima: on the nominal model the largest MBC-centre error is 0.046 /
+0.053 / 0.077 / 0.043 m, the heading error 0.23 / 0.23 / 0.27 / 0.20 deg, the dolly error
+0.043 / 0.041 / 0.042 / 0.037 m, the clearance 0.139 / 0.140 / 0.088 / 0.102 m; on the
+optimizer's model the centre error is 0.092 / 0.099 / 0.084 / 0.088 m. The thresholds below
+are the README's figures (those of the scenario's warm start) widened to cover that spread, so
+that a different but equivalent local optimum (another BLAS, another machine) passes.
+
+Duration: about 20-35 s of IPOPT, 10-20 s of NMPC warm start and 25-55 s of re-simulations
+(the larger figures on a loaded machine).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from chs_ocp.clearance import clearance_names, exact_clearances
+from chs_ocp.ocp_scenario import ocp_spec, optimizer_model, run_ocp
+from chs_ocp.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# the module fixture (up to about 2 min on a loaded 2-core machine) is paid by the first test
+pytestmark = pytest.mark.timeout(600)
+
+DOCUMENTED_FINAL_TIME = 55.30
+"""README: minimum time of the 3-MBC crosscut turn [s]."""
+
+
+@pytest.fixture(scope="module")
+def crosscut():
+    """``(scenario, spec, optimizer model, result)`` of the crosscut turn, solved once."""
+    scenario = load_scenario(ROOT / "problems" / "crosscut_turn_min_time.toml")
+    spec = ocp_spec(scenario)
+    result = run_ocp(scenario)
+    return scenario, spec, optimizer_model(scenario, spec), result
+
+
+def test_crosscut_turn_reaches_the_documented_minimum_time(crosscut):
+    """Minimum-time 90 deg turn of the 3-MBC train into a 10 m crosscut, from the NMPC warm
+    start: solved, every constraint satisfied, final time 55.30 s.
+
+    Tolerance 0.2 %: 16 times the spread over warm starts (0.012 %, module docstring), and
+    five times tighter than the issue's 1 %. The terminal alignment and the re-simulation on
+    the nominal model (``success``) hold too.
+    """
+    _, _, _, res = crosscut
+    assert res.success, res.message
+    assert res.metadata["warm_start_used"] == "nmpc"
+    assert res.metrics["final_time_s"] == pytest.approx(DOCUMENTED_FINAL_TIME, rel=2e-3)
+    # every constraint group within IPOPT's constraint tolerance (1e-6 at convergence)
+    assert max(res.metrics["constraint_violation"].values()) < 1e-6
+
+
+def test_crosscut_turn_every_body_keeps_and_uses_the_margin(crosscut):
+    """Every MBC and pig keeps the 0.2 m margin from the pillar ribs at every node (exact
+    clearance), and the constraint is active for each of them: the minimum-time train hugs
+    the inner corner with every body in turn.
+
+    1 mm either way: the smooth clearance of the optimizer is satisfied to 1e-8 by IPOPT, and
+    at the active contacts (a vertex against a rib) it equals the exact one (measured:
+    every body's minimum is 0.2 m to 2e-8); 1 mm is 1/200 of the margin.
+    """
+    scenario, spec, model, res = crosscut
+    assert spec.margin == 0.2
+    clearances = exact_clearances(model, scenario.mine, res.x)
+    for name in clearance_names(model):
+        assert spec.margin - 1e-3 <= np.min(clearances[name]) <= spec.margin + 1e-3, name
+
+
+def test_crosscut_turn_dollies_keep_their_margin(crosscut):
+    """Both dollies stay within their travel and ``dolly_margin`` (0.3 m, the end-zone width)
+    inside it at every node, and the margin is binding: the optimum rides each dolly on it
+    (the minimum-time turn would use the end zones). The re-simulated dollies, within their
+    documented error of the optimum, stay within the travel too.
+
+    1e-6 m: IPOPT's tolerance (the bound holds to 1e-8 as measured); binding within 1 mm
+    (measured: both dollies reach 0.8 m = 0.5 + 0.3 to 1e-8).
+    """
+    _, spec, model, res = crosscut
+    dolly = model.params.dolly
+    low, high = dolly.travel_min + spec.dolly_margin, dolly.travel_max - spec.dolly_margin
+    assert spec.dolly_margin == 0.3
+    for k in range(2, model.n_mbc + 1):
+        e_d = res.outputs[f"e_D_{k}"]
+        assert np.all((e_d >= low - 1e-6) & (e_d <= high + 1e-6)), f"e_D_{k}"
+        assert min(e_d.min() - low, high - e_d.max()) < 1e-3, f"e_D_{k} margin not binding"
+    error = res.metrics["resimulation"]["max_dolly_error_m"]
+    assert dolly.travel_min < low - error and high + error < dolly.travel_max
+
+
+def test_crosscut_turn_resimulation_within_the_documented_error(crosscut):
+    """The optimal track speeds re-simulated open loop (CVODES, 55 s) reproduce the optimum.
+
+    README: on the nominal model (dolly smoothing 1e-4 m/s) within 0.05 m (MBC centres),
+    heading 0.2 deg, dollies 0.04 m, and 0.10 m from the pillars; on the optimizer's model
+    (0.1 m/s; the transcription error of 40 intervals alone) within 0.09 m. Thresholds: these
+    widened to the spread over warm starts (module docstring, rounded up): 0.08 m, 0.3 deg,
+    0.05 m, >= 0.08 m, 0.11 m. The former thresholds were 0.3 and 0.2 m.
+    """
+    _, _, _, res = crosscut
+    assert res.success, res.message  # the re-simulations run on a solution only
+    nominal = res.metrics["resimulation"]
+    assert nominal["success"], nominal["message"]
+    assert max(nominal["max_position_error_m"]) < 0.08  # [m]
+    assert nominal["max_heading_error_deg"] < 0.3
+    assert nominal["max_dolly_error_m"] < 0.05  # [m]
+    assert nominal["min_clearance_m"] > 0.08  # [m]
+    same = res.metrics["resimulation_optimizer_model"]
+    assert same["success"], same["message"]
+    assert max(same["max_position_error_m"]) < 0.11  # [m]
+    assert same["min_clearance_m"] > 0.0
