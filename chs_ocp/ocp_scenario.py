@@ -294,9 +294,7 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     try:
         problem, guess = build_problem(scenario, model, spec)
     except ValueError as exc:  # e.g. an initial state beyond the track limits
-        named = re.search(r"\bOCP\.(\w+)|MPCOptions\.(\w+)", str(exc))
-        key = f"ocp.{next(g for g in named.groups() if g)}" if named else "initial"
-        raise scenario.error(key, str(exc)) from exc
+        raise scenario.error(_scenario_key(str(exc)), str(exc)) from exc
     if guess is None and spec.problem != "straight_run":
         say(f"ocp: the {spec.warm_start} warm start is not usable (it stopped or touched a "
             "pillar): a cold start")
@@ -372,3 +370,20 @@ def clearance_figure(result: Result, model: Model, layout: MineLayout,
     ax.set_ylim(min(-0.1, ax.get_ylim()[0]), min(ax.get_ylim()[1], 4.0))
     ax.legend(ncol=2, fontsize=7)
     return save_png(fig, path)
+
+
+#: Fields of :class:`chs_ocp.ocp.OCP` that are not ``[ocp]`` keys, and the key responsible.
+_OCP_FIELD_KEYS = {"u0": "ocp.track_speed_max", "x0": "initial"}
+
+
+def _scenario_key(message: str) -> str:
+    """The scenario key behind an ``OCP.<field>`` or ``MPCOptions.<field>`` error message:
+    the field's own ``[ocp]`` key, the key that sets a derived field (the initial track
+    speeds ``u0`` against ``track_speed_max``, the initial state), else ``initial``."""
+    named = re.search(r"\bOCP\.(\w+)|MPCOptions\.(\w+)", message)
+    if named is None:
+        return "initial"
+    field = next(g for g in named.groups() if g)
+    if field in _OCP_FIELD_KEYS:
+        return _OCP_FIELD_KEYS[field]
+    return f"ocp.{field}" if field in _DEFAULTS else "ocp"

@@ -104,7 +104,10 @@ def test_bad_ocp_value_names_its_key(key, tmp_path, capsys):
     ("ocp.dolly_margin=2.0", "ocp.dolly_margin", "half the dolly travel"),
     # a table, but of an unknown model key: named as the model key it is
     ('ocp.optimizer_overrides={"terrain.nope" = 1}', "terrain.nope", "unknown override key"),
-], ids=["unknown-key", "dolly-margin-too-large", "unknown-override"])
+    # the initial track speeds (the train's speed) above the limit: the limit's key, not the
+    # OCP's internal field name u0
+    ("ocp.track_speed_max=0.3", "ocp.track_speed_max", "track speed limit"),
+], ids=["unknown-key", "dolly-margin-too-large", "unknown-override", "speed-limit-below-start"])
 def test_other_ocp_errors_name_their_key(item, key, detail, tmp_path, capsys):
     """Errors found after the table's own checks name the offending key too."""
     out = tmp_path / "out"
