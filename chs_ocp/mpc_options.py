@@ -202,7 +202,10 @@ def solver_options(options: MPCOptions) -> tuple[str, dict]:
             "qpsol": options.qp_solver, "qpsol_options": quiet_qp,
             "max_iter": 1 if options.rti else options.max_iter,
             "print_header": False, "print_iteration": False, "print_status": False,
-            "print_time": False, "error_on_fail": False, "convexify_strategy": "regularize",
+            "print_time": False, "error_on_fail": False,
+            # the RTI takes one step and needs a convex QP; regularizing every full-SQP
+            # iteration makes sqpmethod converge only linearly (max_iter in every period)
+            "convexify_strategy": "regularize" if options.rti else "none",
         }
     return "ipopt", {
         "print_time": False, "error_on_fail": False,

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import math
+import os
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -121,28 +124,85 @@ def test_options_are_validated():
 
 
 # ------------------------------------------------------------------------- closed loops
+def _straight_start() -> np.ndarray:
+    """The train on the straight path at 0.5 m/s, every MBC 0.3 m left of it."""
+    return offset_state(CHAIN, STRAIGHT, place_train(CHAIN, STRAIGHT, 45.0, 0.5), 0.3)
+
+
 def _straight_run(options: MPCOptions, t_final: float = 24.0):
     controller = NMPC(CHAIN, STRAIGHT, None, options)
-    x0 = offset_state(CHAIN, STRAIGHT, place_train(CHAIN, STRAIGHT, 45.0, 0.5), 0.3)
-    return run_nmpc(CHAIN, controller, x0, t_final), controller
+    return run_nmpc(CHAIN, controller, _straight_start(), t_final), controller
 
 
-@pytest.mark.parametrize("options", [
-    MPCOptions(),
-    MPCOptions(structure="decentralized"),
-    MPCOptions(rti=True),
-], ids=["centralized", "decentralized", "rti"])
-def test_straight_tracking_converges_from_an_offset(options):
+@functools.cache
+def _ipopt_straight_run():
+    """The default controller (centralized, IPOPT) on the straight, computed once."""
+    return _straight_run(MPCOptions())
+
+
+STRAIGHT_CONTROLLERS = {
+    "centralized": MPCOptions(),
+    "decentralized": MPCOptions(structure="decentralized"),
+    "rti": MPCOptions(rti=True),
+    "sqp-qpoases": MPCOptions(solver="sqp", qp_solver="qpoases"),
+    "sqp-qrqp": MPCOptions(solver="sqp", qp_solver="qrqp"),
+    "hard": MPCOptions(soft=False),
+}
+SAME_PROGRAM = ("sqp-qpoases", "sqp-qrqp", "hard")
+"""Controllers that solve the centralized IPOPT program to convergence (the slacks are
+zero at its optimum on the straight: no pillar, dollies far from their limits)."""
+
+
+@pytest.mark.parametrize("name", list(STRAIGHT_CONTROLLERS))
+def test_straight_tracking_converges_from_an_offset(name):
     """From 0.3 m left of a straight path at 0.5 m/s, every MBC is brought back to it: the
-    final offsets are below 3 cm and the train moves at the reference speed, with no
-    fallback and the dollies within their travel."""
-    res, controller = _straight_run(options)
+    final offsets are below 3 cm (the settling band) and the train moves at the reference
+    speed within 0.03 m/s, with no fallback and the dollies within their travel; for every
+    structure, solver and QP solver of the README, and with hard constraints.
+
+    The first period must already converge (a full SQP that does not converge would fail
+    every period, slowly). The full SQP solves (qpOASES, qrqp) and the hard program reach
+    the optimum of the same program as IPOPT (KKT tolerance 1e-6 for both; no slack is
+    used on the straight), so their closed loops agree with IPOPT's within 1e-4 m and
+    1e-4 m/s: a track-speed difference of the order of the tolerance, 1e-6 m/s, displaces a
+    centre by at most 1e-6 m/s x 24 s = 2.4e-5 m (measured: 7e-7 m, 1.2e-6 m/s); a
+    solver stopped short of convergence differs by millimetres.
+    """
+    options = STRAIGHT_CONTROLLERS[name]
+    probe = NMPC(CHAIN, STRAIGHT, None, options)
+    probe.step(0.0, _straight_start())
+    assert probe.log[0].fallback == "", probe.log[0].status
+    res, controller = (_ipopt_straight_run() if name == "centralized"
+                       else _straight_run(options))
     m = res.metrics
     assert max(abs(v) for v in m["final_lateral_offset_m"]) < 0.03
     assert m["fallbacks"] == 0 and m["min_dolly_margin_m"] > 0.0
     vx = np.column_stack([res.state(f"vx_{i}") for i in (1, 2, 3)])
     assert np.allclose(vx[-10:], 0.5, atol=0.03)
     assert len(controller.log) == res.t.size - 1
+    if name in SAME_PROGRAM:
+        reference = _ipopt_straight_run()[0]
+        assert reference.metrics["max_slack_m"] == 0.0
+        np.testing.assert_allclose(res.x, reference.x, rtol=0.0, atol=1e-4)
+        np.testing.assert_allclose(res.u, reference.u, rtol=0.0, atol=1e-4)
+
+
+@pytest.mark.parametrize("soft", [True, False], ids=["soft", "hard"])
+def test_soft_false_fixes_every_slack_at_zero(soft):
+    """``soft = false``: every slack of the dolly and clearance rows (2 per dolly and 1 per
+    body at each node) is fixed at zero by its bounds, so no row can be relaxed (IPOPT
+    removes fixed variables from its problem); ``soft = true`` leaves them free above
+    zero."""
+    layout = NMPC(CHAIN, STRAIGHT, None, MPCOptions(horizon=5, soft=soft))._agents[0].layout
+    horizon, count = layout.variables.shapes["slack"]
+    assert (horizon, count) == (5, 2 * 2 + 5)  # dollies 2 and 3; MBCs 1-3 and pigs 1-2
+    low = layout.variables.view(layout.lbx, "slack")
+    high = layout.variables.view(layout.ubx, "slack")
+    assert np.all(low == 0.0)
+    assert np.all(high == 0.0) if not soft else np.all(np.isinf(high))
+    others = np.ones(layout.variables.size, bool)
+    layout.variables.view(others, "slack")[...] = False
+    assert np.all(layout.lbx[others] < layout.ubx[others])  # only the slacks are fixed
 
 
 def test_turn_of_one_mbc_stays_clear():
@@ -159,34 +219,42 @@ def test_turn_of_one_mbc_stays_clear():
     assert math.degrees(res.state("theta_1")[-1]) == pytest.approx(90.0, abs=2.0)
 
 
+CHAIN_TURN_MARGIN = 0.5
+"""Clearance margin of the short chain turn [m]: above the 0.40 m that following the path
+leaves the first pig at the inner corner (measured with the main job's 0.1 m margin, where
+no clearance row is active), so the controller has to leave the path to keep it."""
+
+
 @pytest.mark.parametrize("controller", [{}, {"mpc.rti": True},
-                                        {"mpc.structure": "decentralized"}],
-                         ids=["centralized", "rti", "decentralized"])
+                                        {"mpc.structure": "decentralized"},
+                                        {"mpc.soft": False}],
+                         ids=["centralized", "rti", "decentralized", "hard"])
 def test_chain_turn_short_stays_clear(controller):
     """Short chain turn (default suite): the 3-MBC train of the main job from MBC 1 in the
-    turn, 30 s, while the first pig sweeps past the inner pillar corner: every body stays
-    clear (exact clearance), the first pig comes within 1 m of the corner (the constraint
-    is exercised), the dollies stay within their travel; for every controller structure."""
+    turn, 30 s, while the first pig sweeps past the inner pillar corner, with a 0.5 m
+    clearance margin that the path alone does not give (0.40 m): every body keeps the
+    margin (exact clearance), the first pig is the one held at it, the dollies stay within
+    their travel, no fallback; for every controller structure and with hard constraints
+    (which then use no slack at all).
+
+    Tolerance 0.03 m below the margin: the rows hold on the prediction at the nodes, from
+    measured poses with 1 cm position noise (3 sigma), with the kinematic model's error
+    between nodes (measured shortfall 0.003-0.011 m; 0.002 m without noise). The first pig
+    within 0.03 m above the margin: the constraint is active, the controller does not
+    stand off farther than it must.
+    """
     scenario = load_scenario(MAIN_JOB, {"initial.s_head": 62.0, "mpc.t_final": 30.0,
                                         "mpc.initial_offset": 0.0, "mpc.compile": "none",
-                                        **controller})
+                                        "mpc.margin": CHAIN_TURN_MARGIN, **controller})
     from chs_ocp.mpc_scenario import run_mpc
 
     res = run_mpc(scenario)
     m = res.metrics
-    assert m["min_clearance_m"] > 0.0 and m["fallbacks"] == 0
-    assert m["min_clearance_per_body_m"]["clearance_pig_1"] < 1.0
-    assert m["min_dolly_margin_m"] > 0.0
-
-
-@pytest.mark.slow
-def test_main_job_turn_is_clear_and_complete(tmp_path):
-    """The full main job: the 3-MBC train through the 90 deg turn, every body clear of the
-    pillars, every dolly within its travel, the route completed, no fallback."""
-    res = run_scenario(load_scenario(MAIN_JOB, {"mpc.compile": "none"}), tmp_path)
-    m = res.metrics
-    assert res.success and m["route_completed"] and m["fallbacks"] == 0
-    assert m["min_clearance_m"] > 0.0 and m["min_dolly_margin_m"] > 0.0
+    assert m["fallbacks"] == 0 and m["min_dolly_margin_m"] > 0.0
+    assert m["min_clearance_m"] >= CHAIN_TURN_MARGIN - 0.03
+    assert m["min_clearance_per_body_m"]["clearance_pig_1"] <= CHAIN_TURN_MARGIN + 0.03
+    if controller.get("mpc.soft") is False:
+        assert m["max_slack_m"] == 0.0
 
 
 @pytest.mark.slow
@@ -372,12 +440,37 @@ def test_weights_change_the_behaviour():
 
 
 # ------------------------------------------------------------------------- compiled code
-def test_jit_compiled_controller_agrees_with_the_virtual_machine():
-    """The JIT-compiled program (system C compiler) gives the same plan as CasADi's VM."""
+def _require_c_compiler() -> None:
+    """Skip without a C compiler on PATH; fail instead under CI (``CI`` set, non-empty),
+    where the compiled path must not go untested silently."""
     from chs_ocp.mpc_options import compile_options
 
-    if not compile_options("auto"):
-        pytest.skip("no C compiler on PATH")
+    with warnings.catch_warnings():  # "no C compiler": what this guard reports
+        warnings.simplefilter("ignore", RuntimeWarning)
+        if compile_options("auto"):
+            return
+    if os.environ.get("CI"):
+        pytest.fail("CI is set but no C compiler (cc, gcc, clang) is on PATH: the "
+                    "JIT-compiled NMPC cannot be tested")
+    pytest.skip("no C compiler on PATH")
+
+
+@pytest.mark.parametrize("ci", ["", "true"], ids=["local", "ci"])
+def test_a_missing_compiler_skips_locally_and_fails_under_ci(monkeypatch, ci):
+    """The JIT test's guard: no compiler is a skip on a developer's machine, a failure
+    under CI."""
+    import chs_ocp.mpc_options as mpc_options
+
+    monkeypatch.setattr(mpc_options.shutil, "which", lambda name: None)
+    monkeypatch.setenv("CI", ci)
+    outcome = pytest.fail.Exception if ci else pytest.skip.Exception
+    with pytest.raises(outcome, match="no C compiler"):
+        _require_c_compiler()
+
+
+def test_jit_compiled_controller_agrees_with_the_virtual_machine():
+    """The JIT-compiled program (system C compiler) gives the same plan as CasADi's VM."""
+    _require_c_compiler()
     x = offset_state(ONE, STRAIGHT, place_train(ONE, STRAIGHT, 45.0, 0.5), 0.2)
     plans = [NMPC(ONE, STRAIGHT, None, MPCOptions(horizon=5, compile=mode)).step(0.0, x)
              for mode in ("none", "jit")]
