@@ -19,7 +19,13 @@ Writes ``results/lqr_design/``: ``comparison.md``, ``comparison.json``, Bode and
 the key transfer functions, the closed-loop lateral offsets and, for the mine cases, top views
 of the train among the pillars.
 
-    python problems/lqr_design.py [--out DIR] [--t-final 40]
+    python problems/lqr_design.py [--out DIR] [--t-final 40] [--quick]
+
+``--t-final T``: duration of the trim cases [s] (default 40; 10 with ``--quick``).
+``--quick``: the same pipeline on three cases, about 40 s of CPU instead of 9 minutes: the
+straight trim of one MBC, the 25 m-turn trim of the train (where the locked-dolly design drives
+a dolly into its limit) and the 90 deg crosscut for its first 10 s only (the train still on
+the entry, the 0.3 m offset being removed).
 """
 
 from __future__ import annotations
@@ -52,6 +58,10 @@ TRIM_CASES = [("mbc_coal_dust", math.inf), ("mbc_coal_dust", 25.0),
               ("chs_3mbc", math.inf), ("chs_3mbc", 25.0)]
 MINE_CASES = [(90.0, 10.0, 8.0), (60.0, 8.0, 12.0)]  # crosscut angle [deg], width, radius [m]
 S_HEAD, EXIT, PAST_TURN, OFFSET = 20.0, 45.0, 40.0, 0.3
+# --quick: one MBC straight, the train in the 25 m turn, the 90 deg crosscut for 10 s
+QUICK_TRIM_CASES = [TRIM_CASES[0], TRIM_CASES[3]]
+QUICK_MINE_CASES = MINE_CASES[:1]
+QUICK_MINE_DURATION, QUICK_T_FINAL = 10.0, 10.0
 
 
 def fmt(values) -> str:
@@ -85,10 +95,11 @@ def mine_background(layout: MineLayout, path):
     return draw
 
 
-def cases(t_final: float) -> list[dict]:
-    """Every case: tag, model, trim, reference, how to run a controller, background."""
+def cases(t_final: float, quick: bool = False) -> list[dict]:
+    """Every case (``quick``: the three of ``--quick``): tag, model, trim, reference, how to
+    run a controller, background."""
     out = []
-    for name, radius in TRIM_CASES:
+    for name, radius in QUICK_TRIM_CASES if quick else TRIM_CASES:
         model = chs.load_model(ROOT / "models" / f"{name}.toml")
         tr = trim(model, SPEED, radius)
         tag = f"{name}_{'straight' if math.isinf(radius) else f'R{radius:g}'}"
@@ -97,11 +108,12 @@ def cases(t_final: float) -> list[dict]:
                     "background": None, "description": f"{name}, trim R = {radius:g} m"})
     model = chs.load_model(ROOT / "models" / "chs_3mbc.toml")
     tr = trim(model, SPEED)
-    for angle, width, radius in MINE_CASES:
+    for angle, width, radius in QUICK_MINE_CASES if quick else MINE_CASES:
         layout = MineLayout(entry_width=width, crosscut_width=width, crosscut_angle_deg=angle)
         path = path_entry_to_crosscut(layout, 1, 2, "left", exit=EXIT, radius=radius,
                                       transition_length=4.0)
-        duration = (path.length - EXIT + PAST_TURN - S_HEAD) / SPEED
+        duration = (QUICK_MINE_DURATION if quick
+                    else (path.length - EXIT + PAST_TURN - S_HEAD) / SPEED)
         out.append({
             "tag": f"chs_3mbc_crosscut{angle:g}_W{width:g}_R{radius:g}", "model": model,
             "trim": tr, "reference": path,
@@ -118,11 +130,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
     """Run every case and write the report; return its rows."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "lqr_design")
-    parser.add_argument("--t-final", type=float, default=40.0)
+    parser.add_argument("--t-final", type=float, default=None,
+                        help="duration of the trim cases [s] (default 40; 10 with --quick)")
+    parser.add_argument("--quick", action="store_true",
+                        help="three cases, the crosscut for 10 s (about 40 s of CPU)")
     args = parser.parse_args(argv)
+    if args.t_final is None:
+        args.t_final = QUICK_T_FINAL if args.quick else 40.0
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for case in cases(args.t_final):
+    for case in cases(args.t_final, args.quick):
         tag, model, tr = case["tag"], case["model"], case["trim"]
         if case["reference"] is None:
             plot_key_transfers(path_error_model(model, tr, name=tag), args.out, tag)

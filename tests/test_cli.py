@@ -1,10 +1,8 @@
-"""Tests of the chs-ocp command line and the problem scripts (short runs)."""
+"""Tests of the chs-ocp command line (short runs; the problem scripts: test_problems.py)."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -142,16 +140,6 @@ def test_run_mpc_without_an_mpc_table_exit_2(tmp_path, capsys):
 ])
 def test_parse_set_reads_toml_values(item, expected):
     assert parse_set(item) == expected
-
-
-@pytest.mark.parametrize("name", ["mbc_turn", "open_loop_turn"])
-def test_problem_scripts_run_headless(tmp_path, name):
-    proc = subprocess.run(
-        [sys.executable, str(PROBLEMS / f"{name}.py"), "--out", str(tmp_path), "--t-final", "1"],
-        capture_output=True, text=True, timeout=120, check=False,
-    )
-    assert proc.returncode == 0, proc.stderr
-    assert (tmp_path / "summary.json").is_file() and (tmp_path / "animation.gif").is_file()
 
 
 @pytest.mark.slow

@@ -9,6 +9,7 @@ import control
 import numpy as np
 import pytest
 
+from chs_ocp.clearance import exact_clearances
 from chs_ocp.lincontrol import (
     PIDController,
     closed_loop,
@@ -128,16 +129,63 @@ def test_mine_path_following_converges_on_the_straight():
     assert res.metrics["min_clearance_m"] > 1.0
 
 
+def crosscut_controller(kind: str, tr):
+    """The LQR (gains of the straight trim) or the PID of the crosscut runs, on MINE_PATH."""
+    if kind == "LQR":
+        return design_lqr(CHAIN, tr, dt=0.05, reference=MINE_PATH)[0]
+    return PIDController(CHAIN, tr, 1.5, MINE_PATH, gains=design_pid(CHAIN, tr))
+
+
+@pytest.mark.timeout(200)  # about 25 s of CPU each; a loaded 2-core machine takes 2-3x
+@pytest.mark.parametrize("kind", ["LQR", "PID"])
+def test_crosscut_turn_pig_passes_the_inner_corner(kind):
+    """The crosscut turn of the slow test below, cut to its critical part: MBC 1 starts
+    10 m before the turn (60 deg, 8 m openings, R = 12 m), 0.3 m off the path, and runs 70 s,
+    until it is 10 m past the turn and pig 1 has passed the inner pillar corner (where the
+    150 s run has its smallest clearance, 0.48 m LQR / 0.51 m PID) with MBC 2 in the turn.
+
+    - Clearance: the train laid exactly on the path (``place_train``, MBC 1 from 45 m to
+      65 m) comes closest to the corner with pig 1, 0.50 m. The controllers keep every MBC
+      centre within ``offset_bound`` of the path once settled (asserted below), so the pig
+      ends, hence the pig, come at most about that much closer to the corner.
+    - Dolly margin: outside the end zones (``dolly.end_zone_width``), where the travel-stop
+      friction acts (measured: 1.21 m LQR, 0.99 m PID; 1.5 m laid on the path).
+    - Settled offsets: the feed-forward is kinematic; the side slip ``beta`` of a skid-steered
+      MBC in the turn (``trim``) enters ``e_y' = V (e_psi + beta)`` as a step disturbance. For
+      the PID loop ``(s + p)^3`` its response is ``V beta exp(-pt) (t + p t^2)``, peak
+      ``0.84 V beta / p`` (0.053 m for MBC 1, beta = 0.038 rad); the LQR's is similar
+      (measured 0.051 m LQR, 0.037 m PID). The bound is 1.5 times that peak: the pig forces
+      couple the MBCs (MBC 3 of the 150 s run reaches 1.3 times its own single-MBC peak).
+      After the turn MBC 1 is back within the 3 cm settling band (measured 50 s LQR,
+      59 s PID), and so are MBC 2 and 3 (entering the turn / still on the entry).
+    """
+    tr = trim(CHAIN, 0.5)
+    res = follow_path(CHAIN, MINE_PATH, crosscut_controller(kind, tr), 70.0, s_head=30.0,
+                      speed=0.5, offset=0.3, layout=LAYOUT)
+    assert res.success, res.message
+    ey = np.column_stack([res.outputs[f"ey_{i}"] for i in (1, 2, 3)])
+    s_1 = res.outputs["s_1"]
+    assert s_1[0] < 40.0 and s_1[-1] > 60.0  # through the whole turn, 40.1 .. 56.5 m
+    beta = abs(trim(CHAIN, 0.5, 12.0).sideslip[0])
+    p = 0.3  # the PID's pole (design_pid's default); the LQR is compared with the same bound
+    offset_bound = 1.5 * 0.84 * 0.5 * beta / p
+    settled = res.t >= 20.0  # 0.3 m removed: LQR 8 s, PID 18 s into the 3 cm band
+    assert np.max(np.abs(ey[settled])) < offset_bound
+    assert all(t is not None for t in res.metrics["settling_time_s"]), res.metrics
+    laid = np.array([place_train(CHAIN, MINE_PATH, s, 0.5) for s in np.arange(45.0, 65.0, 0.25)])
+    laid_clearance = float(np.min(exact_clearances(CHAIN, LAYOUT, laid)["min_clearance"]))
+    assert res.metrics["min_clearance_m"] > laid_clearance - offset_bound
+    assert res.metrics["min_dolly_margin_m"] > CHAIN.params.dolly.end_zone_width
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["LQR", "PID"])
 def test_mine_crosscut_turn_closed_loop(kind):
     """The whole crosscut turn (60 deg, 8 m openings, 12 m radius): through the turn without
     touching a pillar, offsets below 0.1 m once settled, dollies within their travel."""
     tr = trim(CHAIN, 0.5)
-    controller = (design_lqr(CHAIN, tr, dt=0.05, reference=MINE_PATH)[0] if kind == "LQR" else
-                  PIDController(CHAIN, tr, 1.5, MINE_PATH, gains=design_pid(CHAIN, tr)))
-    res = follow_path(CHAIN, MINE_PATH, controller, 150.0, s_head=20.0, speed=0.5, offset=0.3,
-                      layout=LAYOUT)
+    res = follow_path(CHAIN, MINE_PATH, crosscut_controller(kind, tr), 150.0, s_head=20.0,
+                      speed=0.5, offset=0.3, layout=LAYOUT)
     assert res.success, res.message
     assert res.metrics["min_clearance_m"] > 0.3
     assert res.metrics["min_dolly_margin_m"] > 0.3
