@@ -335,12 +335,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     return EXIT_BAD_INPUT
 
 
+_T_FINAL_TABLE = {RunKind.SIMULATE: "simulate", RunKind.MPC: "mpc"}
+"""The table whose ``t_final`` a problem script's ``--t-final`` sets, by run kind."""
+
+
+def _run_of(path: str | os.PathLike) -> RunKind | None:
+    """The ``run`` of a scenario file, or None if the file cannot be read (main reports it)."""
+    try:
+        with open(path, "rb") as file:
+            return RunKind(tomllib.load(file).get("run"))
+    except (OSError, ValueError, tomllib.TOMLDecodeError):
+        return None
+
+
 def main_for_scenario(path: str | os.PathLike, argv: Sequence[str] | None = None) -> int:
     """Entry of a problem script: ``chs-ocp run`` on one scenario file, few options.
 
     ``python problems/<name>.py [--out DIR] [--t-final T] [--set KEY=VALUE ...] [--quiet]`` is
     ``chs-ocp run problems/<name>.toml`` with the same options (``--t-final T`` is
-    ``--set simulate.t_final=T``); the default output directory is ``results/<name>/``.
+    ``--set simulate.t_final=T``, or ``mpc.t_final`` for an NMPC scenario; an error for an
+    optimization); the default output directory is ``results/<name>/``.
 
     Parameters
     ----------
@@ -362,7 +376,8 @@ def main_for_scenario(path: str | os.PathLike, argv: Sequence[str] | None = None
     parser.add_argument("--out", metavar="DIR", help="output directory (default: "
                                                      "results/<scenario name>/)")
     parser.add_argument("--t-final", type=float, metavar="T",
-                        help="simulate only the first T seconds")
+                        help="simulate only the first T seconds (simulate and mpc "
+                             "scenarios)")
     parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                         help="as chs-ocp run --set")
     parser.add_argument("--quiet", action="store_true", help="no progress display")
@@ -374,7 +389,12 @@ def main_for_scenario(path: str | os.PathLike, argv: Sequence[str] | None = None
     if args.out is not None:
         forwarded += ["--out", args.out]
     if args.t_final is not None:
-        forwarded += ["--set", f"simulate.t_final={args.t_final!r}"]
+        table = _T_FINAL_TABLE.get(_run_of(path))
+        if table is None:
+            print(f"chs-ocp: error: {path}: --t-final applies to simulate and mpc runs only "
+                  "(an ocp run's horizon is [ocp] duration or free)", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        forwarded += ["--set", f"{table}.t_final={args.t_final!r}"]
     for item in args.set:
         forwarded += ["--set", item]
     if args.quiet:

@@ -207,3 +207,23 @@ def test_optimize_without_ocp_table_is_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "key 'ocp'" in err and err.count("\n") == 1
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("name", "table"), [("mbc_turn", "simulate"), ("crosscut_turn", "mpc")])
+def test_script_t_final_sets_the_run_tables_t_final(monkeypatch, name, table):
+    """A problem script's --t-final shortens the run its scenario declares (simulate or mpc)."""
+    from chs_ocp import cli
+
+    seen = []
+    monkeypatch.setattr(cli, "main", lambda argv: seen.append(argv) or EXIT_OK)
+    assert cli.main_for_scenario(PROBLEMS / f"{name}.toml", ["--t-final", "3"]) == EXIT_OK
+    assert f"{table}.t_final=3.0" in seen[0]
+
+
+def test_script_t_final_of_an_optimization_is_bad_input(capsys):
+    """--t-final has no meaning for an OCP scenario: one line, exit 2, nothing run."""
+    from chs_ocp.cli import main_for_scenario
+
+    code = main_for_scenario(PROBLEMS / "crosscut_turn_min_time.toml", ["--t-final", "1"])
+    err = capsys.readouterr().err
+    assert code == EXIT_BAD_INPUT and "--t-final" in err and err.count("\n") == 1
