@@ -7,7 +7,7 @@ the ground. Measured, side by side in the same rounds:
 
 - ``smooth``: ``f = model.dynamics()``, the cost per evaluation inside ``f.map(batch)``
   (``eval_us``, pure evaluation) and of one call ``f(x, u)`` from Python (``call_us``);
-- ``exact``: :func:`chs_ocp.chain.exact_accelerations` on ``model.exact()`` (enumeration of
+- ``exact``: :func:`chs_ocp.physics.chain.exact_accelerations` on ``model.exact()`` (enumeration of
   up to 2^(N-1) sign patterns of the dolly normal forces, one dense solve each), for N up to
   ``--exact-max`` (8); ``solves`` is the number of patterns it tried.
 
@@ -31,7 +31,7 @@ import common
 import numpy as np
 
 from chs_ocp import Model, load_model
-from chs_ocp.chain import exact_accelerations
+from chs_ocp.physics.chain import exact_accelerations
 
 MODEL_FILE = common.REPO_ROOT / "models" / "chs_3mbc.toml"
 SIZES = (1, 2, 4, 8, 16, 32)
@@ -57,7 +57,7 @@ COLUMNS = (
 
 
 def enumerate_signs(system: ca.Function, n_mbc: int, x: np.ndarray, u: np.ndarray):
-    """Call :func:`chs_ocp.chain.exact_accelerations` with either of its signatures.
+    """Call :func:`chs_ocp.physics.chain.exact_accelerations` with either of its signatures.
 
     ``exact_accelerations(system, n_mbc, x, u)`` (first version) or
     ``exact_accelerations(system, x, u)`` (the number of dollies taken from ``system``).
@@ -218,7 +218,7 @@ def measure_size(
     n_mbc : int
         Number of MBCs.
     with_exact : bool
-        Also time :func:`chs_ocp.chain.exact_accelerations`.
+        Also time :func:`chs_ocp.physics.chain.exact_accelerations`.
     repeats : int
         Timing rounds (smooth and exact interleaved).
     budget : float

@@ -27,8 +27,8 @@ from typing import Any
 
 import common
 
-from chs_ocp.mpc_scenario import run_mpc
-from chs_ocp.scenario import load_scenario
+from chs_ocp.runs.mpc import run_mpc
+from chs_ocp.runs.scenario import load_scenario
 
 SCENARIO = common.REPO_ROOT / "problems" / "crosscut_turn.toml"
 COLUMNS = (

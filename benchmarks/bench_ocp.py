@@ -17,10 +17,10 @@ from typing import Any
 
 import common
 
-from chs_ocp.ocp import Guess, SolverOptions, solve
-from chs_ocp.ocp_scenario import build_problem, ocp_spec, optimizer_model
-from chs_ocp.scenario import load_scenario
-from chs_ocp.transcription import MultipleShooting
+from chs_ocp.ocp.problem import Guess, SolverOptions, solve
+from chs_ocp.ocp.transcription import MultipleShooting
+from chs_ocp.runs.ocp import build_problem, ocp_spec, optimizer_model
+from chs_ocp.runs.scenario import load_scenario
 
 PROBLEMS = ("straight_run", "mbc_turn_min_time", "crosscut_turn_min_time")
 SHOOTING = ("straight_run", "mbc_turn_min_time")
@@ -96,7 +96,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
                 if r["problem"] not in problems]
     rows = sorted(kept + rows, key=lambda r: PROBLEMS.index(r["problem"]))
     notes = ["Multiple shooting is warm-started from the collocation solution; fatrop needs a "
-             "stage-wise variable layout that `chs_ocp.ocp` does not build yet, so it has no "
+             "stage-wise variable layout that `chs_ocp.ocp.problem` does not build yet, so it has "
+             "no "
              "ratio to IPOPT here.",
              "crosscut_turn_min_time: 3-MBC train, 10 m openings, collocation of the chain's "
              "free-body equations (DAE form) on the optimizer model (dolly smoothing 0.1 m/s); "

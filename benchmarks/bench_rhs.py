@@ -83,7 +83,7 @@ def tractive_effort_on_grid(model: Model, x: np.ndarray, u: np.ndarray) -> np.nd
 
 
 def quadrature_effort(model: Model, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """``F_R_1`` by adaptive quadrature of eq. 4.16, independent of ``chs_ocp.terrain``.
+    """``F_R_1`` by adaptive quadrature of eq. 4.16, independent of ``chs_ocp.physics.terrain``.
 
     One MBC without pin loads: the right track's pressure is ``p(x)/(2 w) + P_R/(l w)`` with
     ``P_f, P_r`` of eqs. 4.5-4.6 and ``P_R = -W e_y / B`` (4.8); the shear displacement is

@@ -29,7 +29,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from chs_ocp.results import atomic_write_bytes, atomic_write_json, software_versions
+from chs_ocp.sim.results import atomic_write_bytes, atomic_write_json, software_versions
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 """Root of the repository (model files are found relative to it)."""
@@ -211,7 +211,7 @@ def machine_info() -> dict[str, Any]:
     -------
     dict
         ``cpu``, ``cores``, ``machine`` and the entries of
-        :func:`chs_ocp.results.software_versions`, plus ``c_compiler``.
+        :func:`chs_ocp.sim.results.software_versions`, plus ``c_compiler``.
     """
     cpu = platform.processor() or platform.machine()
     try:

@@ -31,19 +31,19 @@ import matplotlib.pyplot as plt
 import numpy as np
 from scipy.optimize import brentq
 
-from chs_ocp.chain import exact_accelerations
-from chs_ocp.mbc import mass_matrix
-from chs_ocp.model import Model, load_model
-from chs_ocp.params import GRAVITY
-from chs_ocp.results import atomic_write_bytes, atomic_write_json
-from chs_ocp.simulate import SimOptions, simulate
-from chs_ocp.steady import (
+from chs_ocp.config.params import GRAVITY
+from chs_ocp.control.steady import (
     jacobian_eigenvalues,
     kinematic_guess,
     rk4_step_limit,
     stable_step,
     steady_state,
 )
+from chs_ocp.physics.chain import exact_accelerations
+from chs_ocp.physics.mbc import mass_matrix
+from chs_ocp.physics.model import Model, load_model
+from chs_ocp.sim.results import atomic_write_bytes, atomic_write_json
+from chs_ocp.sim.simulate import SimOptions, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 MBC_MODEL = ROOT / "models" / "mbc_coal_dust.toml"

@@ -17,29 +17,29 @@ The public API (DESIGN.md)::
 
 from importlib.metadata import PackageNotFoundError, version
 
-from chs_ocp.clearance import clearance_function, exact_clearances
-from chs_ocp.closedloop import NoiseSpec, run_nmpc
-from chs_ocp.errors import InputFileError
-from chs_ocp.linearize import linearize, path_error_model
-from chs_ocp.mine import MineError, MineLayout, path_entry_to_crosscut
-from chs_ocp.model import Model, ModelOptions, load_model
-from chs_ocp.model_file import ModelFileError, load_params, params_from_dict
-from chs_ocp.mpc import NMPC
-from chs_ocp.mpc_model import KinematicParams, identify_kinematics
-from chs_ocp.mpc_nlp import MPCWeights
-from chs_ocp.mpc_options import MPCOptions
-from chs_ocp.ocp import OCP, Constraint, Guess, Objective, SolverOptions, TrackLimits
-from chs_ocp.ocp import solve as solve_ocp
-from chs_ocp.params import GRAVITY, ModelParams
-from chs_ocp.path import Path, place_train
-from chs_ocp.plots import plot_result
-from chs_ocp.results import Result, load_result, software_versions
-from chs_ocp.runs import run_simulation
-from chs_ocp.scenario import Scenario, ScenarioError, load_scenario
-from chs_ocp.simulate import DEFAULT_DT, Method, SimOptions, simulate, time_grid
-from chs_ocp.steady import steady_state
-from chs_ocp.topview import animate_result, draw_train
-from chs_ocp.trim import Trim, TrimError, trim
+from chs_ocp.config.errors import InputFileError
+from chs_ocp.config.model_file import ModelFileError, load_params, params_from_dict
+from chs_ocp.config.params import GRAVITY, ModelParams
+from chs_ocp.control.linearize import linearize, path_error_model
+from chs_ocp.control.steady import steady_state
+from chs_ocp.control.trim import Trim, TrimError, trim
+from chs_ocp.mine.clearance import clearance_function, exact_clearances
+from chs_ocp.mine.layout import MineError, MineLayout, path_entry_to_crosscut
+from chs_ocp.mine.path import Path, place_train
+from chs_ocp.mpc.closedloop import NoiseSpec, run_nmpc
+from chs_ocp.mpc.controller import NMPC
+from chs_ocp.mpc.kinematic_model import KinematicParams, identify_kinematics
+from chs_ocp.mpc.options import MPCOptions
+from chs_ocp.mpc.program import MPCWeights
+from chs_ocp.ocp.problem import OCP, Constraint, Guess, Objective, SolverOptions, TrackLimits
+from chs_ocp.ocp.problem import solve as solve_ocp
+from chs_ocp.physics.model import Model, ModelOptions, load_model
+from chs_ocp.runs.scenario import Scenario, ScenarioError, load_scenario
+from chs_ocp.runs.simulate import run_simulation
+from chs_ocp.sim.results import Result, load_result, software_versions
+from chs_ocp.sim.simulate import DEFAULT_DT, Method, SimOptions, simulate, time_grid
+from chs_ocp.viz.plots import plot_result
+from chs_ocp.viz.topview import animate_result, draw_train
 
 try:
     __version__ = version("chs-ocp")

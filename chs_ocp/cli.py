@@ -3,9 +3,9 @@
 ::
 
     chs-ocp simulate FILE [--out DIR] [--set key=value ...] [--method M] [--quiet]
-    chs-ocp optimize FILE [same options]  # trajectory optimization ([ocp], chs_ocp.ocp_scenario)
+    chs-ocp optimize FILE [same options]  # trajectory optimization ([ocp], chs_ocp.runs.ocp)
     chs-ocp linearize FILE [same options] # trim + linear models ([linearize])
-    chs-ocp mpc FILE [same options]       # closed-loop NMPC ([mpc], chs_ocp.mpc_scenario)
+    chs-ocp mpc FILE [same options]       # closed-loop NMPC ([mpc], chs_ocp.runs.mpc)
     chs-ocp run FILE [same options]       # does what the scenario's `run` says
     chs-ocp show DIR [--animate]          # summary table of a saved run, re-plot into DIR
 
@@ -38,14 +38,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
-from chs_ocp.errors import InputFileError
-from chs_ocp.model import Model, ModelOptions
-from chs_ocp.model_file import params_from_dict
-from chs_ocp.plots import plot_result
-from chs_ocp.results import SUMMARY_FILE, Result, load_result
-from chs_ocp.runs import run_scenario
-from chs_ocp.scenario import RunKind, load_scenario
-from chs_ocp.topview import ANIMATION_FILE, animate_result
+from chs_ocp.config.errors import InputFileError
+from chs_ocp.config.model_file import params_from_dict
+from chs_ocp.physics.model import Model, ModelOptions
+from chs_ocp.runs.dispatch import run_scenario
+from chs_ocp.runs.scenario import RunKind, load_scenario
+from chs_ocp.sim.results import SUMMARY_FILE, Result, load_result
+from chs_ocp.viz.plots import plot_result
+from chs_ocp.viz.topview import ANIMATION_FILE, animate_result
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "main",
            "main_for_scenario"]
@@ -216,7 +216,7 @@ def _options_of(metadata: dict, directory: Path) -> ModelOptions:
     """The model options stored in ``metadata["model_options"]`` (defaults if absent).
 
     Lists (JSON) become tuples (e.g. ``tail_rail``); keys the current
-    :class:`chs_ocp.chain.ChainOptions` does not know are ignored.
+    :class:`chs_ocp.physics.chain.ChainOptions` does not know are ignored.
     """
     stored = metadata.get("model_options")
     if stored is None:

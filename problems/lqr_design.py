@@ -42,13 +42,13 @@ import matplotlib.pyplot as plt
 from matplotlib.patches import Polygon
 
 import chs_ocp as chs
-from chs_ocp.lincontrol import PIDController, closed_loop, design_lqr, design_pid
-from chs_ocp.linearize import path_error_model, plot_key_transfers
-from chs_ocp.mine import MineLayout, path_entry_to_crosscut
-from chs_ocp.pathfollow import follow_path
-from chs_ocp.results import atomic_write_bytes, atomic_write_json
-from chs_ocp.topview import path_figure, save_png
-from chs_ocp.trim import trim
+from chs_ocp.control.lincontrol import PIDController, closed_loop, design_lqr, design_pid
+from chs_ocp.control.linearize import path_error_model, plot_key_transfers
+from chs_ocp.control.pathfollow import follow_path
+from chs_ocp.control.trim import trim
+from chs_ocp.mine.layout import MineLayout, path_entry_to_crosscut
+from chs_ocp.sim.results import atomic_write_bytes, atomic_write_json
+from chs_ocp.viz.topview import path_figure, save_png
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEED = 0.5

@@ -1,7 +1,7 @@
 """An independent reference of the MBC-Pig-Dolly chain with friction, for the tests only.
 
 Written from the seed's free-body description (sec. 4.1-4.4) and nothing else: it shares no
-code and no derivation with ``chs_ocp.chain``, ``kinematics``, ``mbc``, ``terrain`` or
+code and no derivation with ``chs_ocp.physics.chain``, ``kinematics``, ``mbc``, ``terrain`` or
 ``smooth`` (it reads only the parameter values of a ``ModelParams``). Where the package works
 in minimal coordinates (6N MBC states, pig and dolly from the closed-form loop closure, the
 unknowns of one banded system), this reference works in **maximal coordinates**:
@@ -289,7 +289,7 @@ class ReferenceChain:
 
     Parameters
     ----------
-    params : chs_ocp.params.ModelParams
+    params : chs_ocp.config.params.ModelParams
         Only its values are read.
     smoothing : Smoothing
         Zero scales: the seed's exact equations.

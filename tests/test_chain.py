@@ -11,8 +11,8 @@ from reference_chain import ReferenceChain, traction
 from scipy.optimize import brentq
 
 import chs_ocp as chs
-from chs_ocp.chain import END_ZONE_DECAY, end_zone_friction, exact_accelerations
-from chs_ocp.kinematics import link_kinematics
+from chs_ocp.physics.chain import END_ZONE_DECAY, end_zone_friction, exact_accelerations
+from chs_ocp.physics.kinematics import link_kinematics
 
 TRAIN = chs.load_model("models/chs_3mbc.toml")
 FRICTIONLESS = chs.load_model("models/frictionless_3mbc.toml")

@@ -18,7 +18,7 @@ from reference_chain import G, ReferenceChain, Smoothing, cross, seed_pressure
 from scipy.integrate import quad
 
 import chs_ocp as chs
-from chs_ocp.chain import exact_accelerations
+from chs_ocp.physics.chain import exact_accelerations
 
 MODEL_FILE = "models/chs_3mbc.toml"
 FRICTIONLESS_FILE = "models/frictionless_3mbc.toml"
@@ -238,7 +238,7 @@ def states_of(model, seed: int):
 
 @pytest.mark.parametrize(("n", "tail"), CASES, ids=CASE_IDS)
 def test_exact_oracle_matches_the_reference(n, tail):
-    """Exact model (sign enumeration of chs_ocp.chain) = reference to 1e-8 relative:
+    """Exact model (sign enumeration of chs_ocp.physics.chain) = reference to 1e-8 relative:
     MBC accelerations (4.30-4.32, 4.39-4.41), pin forces, dolly normal forces and torques
     (4.33-4.38), and the consistent sign pattern; the exact outputs' track forces
     (4.12-4.21) and dolly friction too. The states cover dollies sliding both ways, the

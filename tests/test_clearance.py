@@ -8,15 +8,15 @@ import pytest
 from shapely.affinity import rotate
 from shapely.geometry import LineString, Polygon, box
 
-from chs_ocp.clearance import (
+from chs_ocp.mine.clearance import (
     clearance_function,
     clearance_names,
     exact_clearances,
     obstacles_near,
 )
-from chs_ocp.mine import MineLayout, path_entry_to_crosscut
-from chs_ocp.model import load_model
-from chs_ocp.path import place_train
+from chs_ocp.mine.layout import MineLayout, path_entry_to_crosscut
+from chs_ocp.mine.path import place_train
+from chs_ocp.physics.model import load_model
 
 MODEL = "models/chs_3mbc.toml"
 LAYOUT = MineLayout()  # 6 m openings, 24 x 18 m pillars; entry 2 at y = 24, crosscut 1 at x = 0
@@ -73,7 +73,7 @@ def test_penetration_depth_is_the_shortest_separating_translation(one):
 
 
 def _footprints(model, x):
-    """Shapely polygons of the MBCs and pigs (independent of chs_ocp.clearance)."""
+    """Shapely polygons of the MBCs and pigs (independent of chs_ocp.mine.clearance)."""
     p = model.params
     poses = x.reshape(-1, 6)[:, :3]
     shapes = [rotate(box(px - m.body_length / 2, py - m.body_width / 2, px + m.body_length / 2,

@@ -1,4 +1,5 @@
-"""Pure pursuit on its own (chs_ocp.guidance): geometry, skid-steer track speeds, closed loop.
+"""Pure pursuit on its own (chs_ocp.control.guidance): geometry, skid-steer track speeds, closed
+loop.
 
 Known answers: the commanded curvature is the curvature of the circle through the MBC centre,
 tangent to its heading, through the lookahead point (``kappa = 2 sin(alpha) / L_d``, computed
@@ -17,14 +18,14 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from chs_ocp.guidance import PurePursuit, PursuitOptions
-from chs_ocp.model import load_model
-from chs_ocp.path import Path as MinePath
-from chs_ocp.path import Straight
-from chs_ocp.pathfollow import track
-from chs_ocp.simulate import simulate
-from chs_ocp.steady import steady_state
-from chs_ocp.trim import ReferencePath
+from chs_ocp.control.guidance import PurePursuit, PursuitOptions
+from chs_ocp.control.pathfollow import track
+from chs_ocp.control.steady import steady_state
+from chs_ocp.control.trim import ReferencePath
+from chs_ocp.mine.path import Path as MinePath
+from chs_ocp.mine.path import Straight
+from chs_ocp.physics.model import load_model
+from chs_ocp.sim.simulate import simulate
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 ONE = load_model(MODELS / "mbc_coal_dust.toml")

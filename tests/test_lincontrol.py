@@ -9,8 +9,7 @@ import control
 import numpy as np
 import pytest
 
-from chs_ocp.clearance import exact_clearances
-from chs_ocp.lincontrol import (
+from chs_ocp.control.lincontrol import (
     PIDController,
     closed_loop,
     design_lqr,
@@ -19,11 +18,12 @@ from chs_ocp.lincontrol import (
     loop_margins,
     pid_transfer,
 )
-from chs_ocp.mine import MineLayout, path_entry_to_crosscut
-from chs_ocp.model import load_model
-from chs_ocp.path import place_train
-from chs_ocp.pathfollow import PathTracker, follow_path
-from chs_ocp.trim import trim
+from chs_ocp.control.pathfollow import PathTracker, follow_path
+from chs_ocp.control.trim import trim
+from chs_ocp.mine.clearance import exact_clearances
+from chs_ocp.mine.layout import MineLayout, path_entry_to_crosscut
+from chs_ocp.mine.path import place_train
+from chs_ocp.physics.model import load_model
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 ONE = load_model(MODELS / "mbc_coal_dust.toml")

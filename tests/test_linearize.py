@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import scipy.io
 
-from chs_ocp.linearize import (
+from chs_ocp.config.params import GRAVITY
+from chs_ocp.control.linearize import (
     controllability,
     discretize,
     frenet_state,
@@ -21,10 +22,9 @@ from chs_ocp.linearize import (
     save_linear_model,
     stability,
 )
-from chs_ocp.model import load_model
-from chs_ocp.params import GRAVITY
-from chs_ocp.simulate import SimOptions, simulate
-from chs_ocp.trim import trim
+from chs_ocp.control.trim import trim
+from chs_ocp.physics.model import load_model
+from chs_ocp.sim.simulate import SimOptions, simulate
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 ONE = load_model(MODELS / "mbc_coal_dust.toml")

@@ -36,8 +36,8 @@ from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 
 from chs_ocp.cli import EXIT_OK, main
-from chs_ocp.results import Result, load_result
-from chs_ocp.scenario import Scenario, load_scenario
+from chs_ocp.runs.scenario import Scenario, load_scenario
+from chs_ocp.sim.results import Result, load_result
 
 ROOT = Path(__file__).resolve().parents[1]
 MAIN_JOB = ROOT / "problems" / "crosscut_turn.toml"

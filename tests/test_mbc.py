@@ -10,7 +10,7 @@ from scipy.integrate import quad
 from scipy.optimize import brentq
 
 import chs_ocp as chs
-from chs_ocp.params import GRAVITY
+from chs_ocp.config.params import GRAVITY
 
 MODEL = chs.load_model("models/mbc_coal_dust.toml")
 

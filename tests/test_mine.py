@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from shapely.geometry import LineString, Polygon
 
-from chs_ocp.mine import MineError, MineLayout, layout_from_dict
-from chs_ocp.params import ParameterError
+from chs_ocp.config.params import ParameterError
+from chs_ocp.mine.layout import MineError, MineLayout, layout_from_dict
 
 
 @pytest.mark.parametrize("angle", [90.0, 60.0])

@@ -13,27 +13,27 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from chs_ocp.clearance import exact_clearances
 from chs_ocp.cli import main
-from chs_ocp.closedloop import NoiseSpec, run_nmpc
-from chs_ocp.mine import MineLayout, path_entry_to_crosscut
-from chs_ocp.model import load_model
-from chs_ocp.mpc import NMPC, MPCOptions
-from chs_ocp.mpc_model import (
+from chs_ocp.control.pathfollow import offset_state
+from chs_ocp.control.trim import trim
+from chs_ocp.mine.clearance import exact_clearances
+from chs_ocp.mine.layout import MineLayout, path_entry_to_crosscut
+from chs_ocp.mine.path import Path as MinePath
+from chs_ocp.mine.path import Straight, place_train
+from chs_ocp.mpc.closedloop import NoiseSpec, run_nmpc
+from chs_ocp.mpc.controller import NMPC, MPCOptions
+from chs_ocp.mpc.kinematic_model import (
     KinematicParams,
     geometry_function,
     identify_kinematics,
     kinematic_step,
 )
-from chs_ocp.mpc_nlp import MPCWeights
-from chs_ocp.path import Path as MinePath
-from chs_ocp.path import Straight, place_train
-from chs_ocp.pathfollow import offset_state
-from chs_ocp.results import load_result
-from chs_ocp.runs import run_scenario
-from chs_ocp.scenario import ScenarioError, load_scenario
-from chs_ocp.separation import obstacle, separating_planes
-from chs_ocp.trim import trim
+from chs_ocp.mpc.program import MPCWeights
+from chs_ocp.mpc.separation import obstacle, separating_planes
+from chs_ocp.physics.model import load_model
+from chs_ocp.runs.dispatch import run_scenario
+from chs_ocp.runs.scenario import ScenarioError, load_scenario
+from chs_ocp.sim.results import load_result
 
 ROOT = Path(__file__).resolve().parents[1]
 ONE = load_model(ROOT / "models" / "mbc_coal_dust.toml")
@@ -246,7 +246,7 @@ def test_chain_turn_short_stays_clear(controller):
     scenario = load_scenario(MAIN_JOB, {"initial.s_head": 62.0, "mpc.t_final": 30.0,
                                         "mpc.initial_offset": 0.0, "mpc.compile": "none",
                                         "mpc.margin": CHAIN_TURN_MARGIN, **controller})
-    from chs_ocp.mpc_scenario import run_mpc
+    from chs_ocp.runs.mpc import run_mpc
 
     res = run_mpc(scenario)
     m = res.metrics
@@ -265,7 +265,7 @@ def test_main_job_is_clear_with_terrain_mismatch(mismatch):
     """The main job with the plant's floor 30% off the controller's model (lateral
     resistance, friction angle, shear modulus): still clear of the pillars, dollies within
     travel, route completed, no fallback."""
-    from chs_ocp.mpc_scenario import run_mpc
+    from chs_ocp.runs.mpc import run_mpc
 
     res = run_mpc(load_scenario(MAIN_JOB, {"mpc.compile": "none", **mismatch}))
     m = res.metrics
@@ -348,7 +348,7 @@ def _one_iteration(layout):
 def test_rti_rejects_the_output_of_a_failed_qp():
     """A real-time iteration reports 'Maximum_Iterations_Exceeded' whatever happened; a
     step far outside the bounds (what a failed QP returns) is not accepted."""
-    from chs_ocp.mpc_options import accepted
+    from chs_ocp.mpc.options import accepted
 
     controller = NMPC(CHAIN, STRAIGHT, None, MPCOptions(horizon=5, rti=True))
     x = place_train(CHAIN, STRAIGHT, 45.0, 0.5)
@@ -417,7 +417,7 @@ def test_set_model_keys_change_the_plant_only():
     ("mpc.rti", 1, "mpc.rti.*true or false"),
 ])
 def test_bad_mpc_tables_name_the_key(key, value, match):
-    from chs_ocp.mpc_scenario import mpc_spec
+    from chs_ocp.runs.mpc import mpc_spec
 
     with pytest.raises(ScenarioError, match=match):
         mpc_spec(load_scenario(MAIN_JOB, {key: value}))
@@ -443,7 +443,7 @@ def test_weights_change_the_behaviour():
 def _require_c_compiler() -> None:
     """Skip without a C compiler on PATH; fail instead under CI (``CI`` set, non-empty),
     where the compiled path must not go untested silently."""
-    from chs_ocp.mpc_options import compile_options
+    from chs_ocp.mpc.options import compile_options
 
     with warnings.catch_warnings():  # "no C compiler": what this guard reports
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -459,7 +459,7 @@ def _require_c_compiler() -> None:
 def test_a_missing_compiler_skips_locally_and_fails_under_ci(monkeypatch, ci):
     """The JIT test's guard: no compiler is a skip on a developer's machine, a failure
     under CI."""
-    import chs_ocp.mpc_options as mpc_options
+    import chs_ocp.mpc.options as mpc_options
 
     monkeypatch.setattr(mpc_options.shutil, "which", lambda name: None)
     monkeypatch.setenv("CI", ci)
@@ -479,7 +479,7 @@ def test_jit_compiled_controller_agrees_with_the_virtual_machine():
 
 def test_without_a_compiler_auto_falls_back_to_the_virtual_machine(monkeypatch):
     """``compile = "auto"`` with no C compiler warns and runs; ``"jit"`` is an error."""
-    import chs_ocp.mpc_options as mpc_options
+    import chs_ocp.mpc.options as mpc_options
 
     monkeypatch.setattr(mpc_options.shutil, "which", lambda name: None)
     with pytest.warns(RuntimeWarning, match="no C compiler"):
@@ -494,7 +494,7 @@ def test_without_a_compiler_auto_falls_back_to_the_virtual_machine(monkeypatch):
 def test_options_that_do_not_fit_the_train_name_the_key(key, value):
     """A speed the tracks cannot reach in the tightest turn, a dolly margin of half the
     travel, a design radius without a steady turn: errors naming the [mpc] key."""
-    from chs_ocp.mpc_scenario import run_mpc
+    from chs_ocp.runs.mpc import run_mpc
 
     with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):
         run_mpc(load_scenario(MAIN_JOB, {key: value, "mpc.t_final": 0.2}))

@@ -11,13 +11,13 @@ from scipy.integrate import quad
 from scipy.optimize import brentq
 
 import chs_ocp as chs
-from chs_ocp.clearance import exact_clearances
-from chs_ocp.guidance import PurePursuit, PursuitOptions
-from chs_ocp.mine import MineLayout, path_entry_to_crosscut
-from chs_ocp.ocp import Guess, SolverOptions, TrackLimits, solve
-from chs_ocp.ocp_problems import straight_run_problem, turn_problem
-from chs_ocp.path import place_train
-from chs_ocp.transcription import DirectCollocation, Dynamics, MultipleShooting
+from chs_ocp.control.guidance import PurePursuit, PursuitOptions
+from chs_ocp.mine.clearance import exact_clearances
+from chs_ocp.mine.layout import MineLayout, path_entry_to_crosscut
+from chs_ocp.mine.path import place_train
+from chs_ocp.ocp.problem import Guess, SolverOptions, TrackLimits, solve
+from chs_ocp.ocp.problems import straight_run_problem, turn_problem
+from chs_ocp.ocp.transcription import DirectCollocation, Dynamics, MultipleShooting
 
 MBC = chs.load_model("models/mbc_coal_dust.toml")
 LIMITS = TrackLimits(speed=1.0, acceleration=0.5)
@@ -29,7 +29,8 @@ STANDARD_GRAVITY = 9.80665  # [m/s^2]
 def straight_slip(model, force_per_track):
     """Slip of a straight-running MBC whose tracks each develop ``force_per_track`` [N].
 
-    Independent of :mod:`chs_ocp.terrain`: the pressure under each track of one MBC with its CG
+    Independent of :mod:`chs_ocp.physics.terrain`: the pressure under each track of one MBC with
+    its CG
     at the centre and no pins is uniform, ``sigma = W / (2 l w)`` (eqs. 4.2-4.11); the tractive
     effort of a forward-running track (``sign(V_t) = 1``) is eq. 4.16,
     ``F(i) = w int_{-l/2}^{l/2} (c + sigma tan phi) (1 - exp(-i (l/2 - x) / K)) dx``, evaluated
@@ -284,8 +285,8 @@ def test_optimizer_overrides_accept_nested_tables():
     ``[model_overrides]``): both give the optimizer the same model."""
     from pathlib import Path
 
-    from chs_ocp.ocp_scenario import ocp_spec, optimizer_model
-    from chs_ocp.scenario import load_scenario
+    from chs_ocp.runs.ocp import ocp_spec, optimizer_model
+    from chs_ocp.runs.scenario import load_scenario
 
     path = Path(__file__).resolve().parents[1] / "problems" / "crosscut_turn_min_time.toml"
     quoted = load_scenario(path)

@@ -4,7 +4,7 @@
 
 The README promises that a bad scenario value is reported in one line naming its key, without a
 traceback, and that ``chs-ocp optimize`` then exits 2 (bad input) before any computation. The
-table's keys are those of the reader (``chs_ocp.ocp_scenario``); the parametrization below must
+table's keys are those of the reader (``chs_ocp.runs.ocp``); the parametrization below must
 cover every one of them (checked by :func:`test_every_ocp_key_has_a_bad_value_case`), so that a
 key added to the reader without a validation test fails the suite.
 """
@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chs_ocp.clearance import exact_clearances
 from chs_ocp.cli import EXIT_BAD_INPUT, EXIT_FAILED, main
-from chs_ocp.ocp_scenario import _DEFAULTS as OCP_KEYS
-from chs_ocp.results import load_result
-from chs_ocp.scenario import load_scenario
+from chs_ocp.mine.clearance import exact_clearances
+from chs_ocp.runs.ocp import _DEFAULTS as OCP_KEYS
+from chs_ocp.runs.scenario import load_scenario
+from chs_ocp.sim.results import load_result
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"

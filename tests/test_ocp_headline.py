@@ -1,7 +1,7 @@
 """The README's headline trajectory optimization in the default run: the 3-MBC crosscut turn.
 
 `problems/crosscut_turn_min_time.toml` is solved once for the module, as `chs-ocp optimize` does
-it (:func:`chs_ocp.ocp_scenario.run_ocp`: the closed-loop NMPC warm start, IPOPT to convergence,
+it (:func:`chs_ocp.runs.ocp.run_ocp`: the closed-loop NMPC warm start, IPOPT to convergence,
 the re-simulations on the nominal model and on the optimizer's), and the README's figures are
 checked against it.
 
@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chs_ocp.clearance import clearance_names, exact_clearances
-from chs_ocp.ocp_scenario import ocp_spec, optimizer_model, run_ocp
-from chs_ocp.scenario import load_scenario
+from chs_ocp.mine.clearance import clearance_names, exact_clearances
+from chs_ocp.runs.ocp import ocp_spec, optimizer_model, run_ocp
+from chs_ocp.runs.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 

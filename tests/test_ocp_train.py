@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 
 import chs_ocp as chs
-from chs_ocp.guidance import PurePursuit, PursuitOptions
-from chs_ocp.mine import MineLayout, path_entry_to_crosscut
-from chs_ocp.ocp import OCP, Guess, SolverOptions, TrackLimits, solve
-from chs_ocp.ocp_problems import tracking_problem
-from chs_ocp.ocp_scenario import ocp_spec
-from chs_ocp.path import Path, Straight, place_train
-from chs_ocp.pathfollow import offset_state, track
-from chs_ocp.scenario import load_scenario
-from chs_ocp.transcription import DirectCollocation
+from chs_ocp.control.guidance import PurePursuit, PursuitOptions
+from chs_ocp.control.pathfollow import offset_state, track
+from chs_ocp.mine.layout import MineLayout, path_entry_to_crosscut
+from chs_ocp.mine.path import Path, Straight, place_train
+from chs_ocp.ocp.problem import OCP, Guess, SolverOptions, TrackLimits, solve
+from chs_ocp.ocp.problems import tracking_problem
+from chs_ocp.ocp.transcription import DirectCollocation
+from chs_ocp.runs.ocp import ocp_spec
+from chs_ocp.runs.scenario import load_scenario
 
 MBC = chs.load_model("models/mbc_coal_dust.toml")
 TRAIN = chs.load_model("models/chs_3mbc.toml")
@@ -87,7 +87,7 @@ def test_path_tracking_scenario_follows_the_turn_at_the_prescribed_speed(tmp_pat
     """`problems/path_tracking.toml`: the train laid on the path tracks it through the turn
     at the prescribed speed (MBC 1 covers speed x duration along it) with lateral offsets
     far below the clearance to the ribs, and the re-simulation on the nominal model agrees."""
-    from chs_ocp.ocp_scenario import run_ocp
+    from chs_ocp.runs.ocp import run_ocp
 
     scenario = load_scenario("problems/path_tracking.toml")
     spec = ocp_spec(scenario)

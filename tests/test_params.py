@@ -1,4 +1,4 @@
-"""Tests of chs_ocp.params: model files, validation, overrides, presets, round trip."""
+"""Tests of chs_ocp.config.params: model files, validation, overrides, presets, round trip."""
 
 from __future__ import annotations
 
@@ -12,9 +12,14 @@ from typing import Any
 
 import pytest
 
-from chs_ocp.errors import InputFileError
-from chs_ocp.model_file import ModelFileError, load_params, params_from_dict
-from chs_ocp.params import (
+from chs_ocp.config.errors import InputFileError
+from chs_ocp.config.model_file import (
+    ModelFileError,
+    load_params,
+    params_from_dict,
+    with_overrides,
+)
+from chs_ocp.config.params import (
     GRAVITY,
     DollyParams,
     MBCParams,
@@ -231,7 +236,7 @@ def test_replace_and_with_overrides() -> None:
     assert q.terrain.mu_y == 0.7 and p.terrain.mu_y == 0.5
     five = p.replace(n_mbc=5)
     assert len(five.mbcs) == 5
-    assert p.with_overrides({"terrain.mu_y": 0.7}) == q
+    assert with_overrides(p, {"terrain.mu_y": 0.7}) == q
     with pytest.raises(ValueError, match="mu_y"):
         p.terrain.replace(mu_y=-1.0)
 
@@ -449,8 +454,8 @@ def test_ints_become_floats_and_model_params_checks() -> None:
 
 
 def test_input_file_errors_share_one_base_and_message_format():
-    from chs_ocp.mine import MineError, layout_from_dict
-    from chs_ocp.scenario import ScenarioError
+    from chs_ocp.mine.layout import MineError, layout_from_dict
+    from chs_ocp.runs.scenario import ScenarioError
 
     with pytest.raises(ModelFileError) as model_error:
         params_from_dict(_base(), source="m.toml", overrides={"terrain.mu_y": -1.0})
@@ -463,10 +468,3 @@ def test_input_file_errors_share_one_base_and_message_format():
     assert issubclass(ScenarioError, InputFileError)
     assert str(InputFileError("f.toml", "", "invalid TOML")) == "f.toml: invalid TOML"
 
-
-def test_moved_loader_names_stay_importable_from_params():
-    import chs_ocp.model_file
-    import chs_ocp.params
-
-    assert chs_ocp.params.load_params is chs_ocp.model_file.load_params
-    assert chs_ocp.params.ModelFileError is chs_ocp.model_file.ModelFileError

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from chs_ocp.mine import MineLayout, path_entry_to_crosscut
-from chs_ocp.model import load_model
-from chs_ocp.path import Path, Straight, Turn, place_train
+from chs_ocp.mine.layout import MineLayout, path_entry_to_crosscut
+from chs_ocp.mine.path import Path, Straight, Turn, place_train
+from chs_ocp.physics.model import load_model
 
 MODEL = "models/chs_3mbc.toml"
 

@@ -1,11 +1,11 @@
-"""Path-following metrics on synthetic trajectories with known errors (chs_ocp.pathfollow).
+"""Path-following metrics on synthetic trajectories with known errors (chs_ocp.control.pathfollow).
 
 The poses are placed exactly at a prescribed lateral offset and heading error from a path (a
 straight line, a circle, a mine path with clothoid transitions), so every metric has an
 analytic value: the maximum and RMS of the sampled offset profile (closed-form sums), the
 settling time of a decaying exponential, the heading error, the dolly margin and the track
-speed. :func:`chs_ocp.pathfollow.path_metrics` (closed loops, NMPC) and
-:func:`chs_ocp.runs.path_metrics` (scenario runs) are two implementations of the offsets and
+speed. :func:`chs_ocp.control.pathfollow.path_metrics` (closed loops, NMPC) and
+:func:`chs_ocp.runs.common.path_metrics` (scenario runs) are two implementations of the offsets and
 must both give them.
 """
 
@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chs_ocp import runs
-from chs_ocp.mine import MineLayout, path_entry_to_crosscut
-from chs_ocp.model import load_model
-from chs_ocp.path import Path as MinePath
-from chs_ocp.path import Straight
-from chs_ocp.pathfollow import path_metrics, track
-from chs_ocp.results import Result
-from chs_ocp.trim import ReferencePath
+from chs_ocp.control.pathfollow import path_metrics, track
+from chs_ocp.control.trim import ReferencePath
+from chs_ocp.mine.layout import MineLayout, path_entry_to_crosscut
+from chs_ocp.mine.path import Path as MinePath
+from chs_ocp.mine.path import Straight
+from chs_ocp.physics.model import load_model
+from chs_ocp.runs import common as runs
+from chs_ocp.sim.results import Result
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 ONE = load_model(MODELS / "mbc_coal_dust.toml")
@@ -62,7 +62,7 @@ def place(path, s, lateral, heading_err):
     """Poses ``(X, Y, theta)`` at progress ``s``, offset ``lateral`` left of the path.
 
     On the circle the geometry is written out (centre, radius); on a mine path it uses
-    :meth:`chs_ocp.path.Path.point` (tested in test_path.py) and the left normal.
+    :meth:`chs_ocp.mine.path.Path.point` (tested in test_path.py) and the left normal.
     """
     if isinstance(path, ReferencePath):
         radius = 1.0 / path.curvature

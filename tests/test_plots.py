@@ -1,4 +1,4 @@
-"""Tests of chs_ocp.plots on short simulated runs."""
+"""Tests of chs_ocp.viz.plots on short simulated runs."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import pytest
 from matplotlib.figure import Figure
 from PIL import Image
 
-from chs_ocp.plots import plot_result
-from chs_ocp.runs import run_simulation
-from chs_ocp.scenario import load_scenario
-from chs_ocp.topview import animate_result, draw_train
+from chs_ocp.runs.scenario import load_scenario
+from chs_ocp.runs.simulate import run_simulation
+from chs_ocp.viz.plots import plot_result
+from chs_ocp.viz.topview import animate_result, draw_train
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -107,8 +107,8 @@ def test_tail_pig_dolly_and_rail_are_drawn(tail_run):
 
 
 def test_tail_dolly_is_in_the_time_series_and_the_metrics(tail_run, tmp_path):
-    from chs_ocp.plots import _indices
-    from chs_ocp.runs import simulation_metrics
+    from chs_ocp.runs.common import simulation_metrics
+    from chs_ocp.viz.plots import _indices
 
     result, model = tail_run
     assert list(_indices("dolly", model.params)) == [2, 3, 4]

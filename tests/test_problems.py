@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chs_ocp.mine import MineLayout
-from chs_ocp.model import load_model
-from chs_ocp.pathfollow import track
-from chs_ocp.results import load_result
-from chs_ocp.scenario import load_scenario
-from chs_ocp.steady import steady_state
+from chs_ocp.control.pathfollow import track
+from chs_ocp.control.steady import steady_state
+from chs_ocp.mine.layout import MineLayout
+from chs_ocp.physics.model import load_model
+from chs_ocp.runs.scenario import load_scenario
+from chs_ocp.sim.results import load_result
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"

@@ -1,4 +1,4 @@
-"""Tests of chs_ocp.results: round trip, strict JSON, deterministic and atomic files."""
+"""Tests of chs_ocp.sim.results: round trip, strict JSON, deterministic and atomic files."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chs_ocp.results import (
+from chs_ocp.sim.results import (
     Result,
     atomic_write_bytes,
     atomic_write_json,

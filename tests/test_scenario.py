@@ -1,4 +1,5 @@
-"""Tests of chs_ocp.scenario: shipped scenarios, validation errors, --set overrides, schedule."""
+"""Tests of chs_ocp.runs.scenario: shipped scenarios, validation errors, --set overrides,
+schedule."""
 
 from __future__ import annotations
 
@@ -7,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chs_ocp.runs import run_simulation
-from chs_ocp.scenario import RunKind, ScenarioError, load_scenario
-from chs_ocp.simulate import Method, time_grid
+from chs_ocp.runs.scenario import RunKind, ScenarioError, load_scenario
+from chs_ocp.runs.simulate import run_simulation
+from chs_ocp.sim.simulate import Method, time_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "problems").glob("*.toml"))
@@ -49,12 +50,12 @@ def test_shipped_scenarios_load_and_fit_their_models(path):
         assert scenario.linearize is not None and scenario.linearize.speed > 0
         return
     if scenario.run is RunKind.OCP:
-        from chs_ocp.ocp_scenario import ocp_spec
+        from chs_ocp.runs.ocp import ocp_spec
 
         assert ocp_spec(scenario).problem in ("turn", "straight_run", "tracking")
         return
     if scenario.run is RunKind.MPC:
-        from chs_ocp.mpc_scenario import mpc_spec
+        from chs_ocp.runs.mpc import mpc_spec
 
         assert mpc_spec(scenario).t_final > 0
         return

@@ -1,4 +1,4 @@
-"""Tests of chs_ocp.simulate against analytic solutions, on small stand-in models."""
+"""Tests of chs_ocp.sim.simulate against analytic solutions, on small stand-in models."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from chs_ocp.results import load_result
-from chs_ocp.simulate import DEFAULT_DT, Method, SimOptions, simulate
+from chs_ocp.sim.results import load_result
+from chs_ocp.sim.simulate import DEFAULT_DT, Method, SimOptions, simulate
 
 OMEGA, ZETA = 2.0, 0.1  # natural frequency [rad/s] and damping ratio of the oscillator
 A_OSC = np.array([[0.0, 1.0], [-(OMEGA**2), -2.0 * ZETA * OMEGA]])
@@ -370,7 +370,7 @@ def test_default_rk4_step_follows_the_stiffness_of_the_train():
     """3-MBC train with dolly_velocity 1e-4 m/s near rest (dolly stick mode ~ -4e3 1/s): the
     default rk4 step comes from the spectral radius at the start and stays on cvodes."""
     from chs_ocp import load_model
-    from chs_ocp.simulate import spectral_radius
+    from chs_ocp.sim.simulate import spectral_radius
 
     model = load_model("models/chs_3mbc.toml")
     x0 = model.initial_state(speed=0.5)
@@ -392,6 +392,6 @@ def test_spectral_radius_of_the_oscillator():
 
 
 def spectral_radius_of(model) -> float:
-    from chs_ocp.simulate import spectral_radius
+    from chs_ocp.sim.simulate import spectral_radius
 
     return spectral_radius(model.dynamics(), X0_OSC, np.array([0.3]))

@@ -1,4 +1,4 @@
-"""Physics of the smoothing study (issue 2) in a quick configuration, via chs_ocp.steady.
+"""Physics of the smoothing study (issue 2) in a quick configuration, via chs_ocp.control.steady.
 
 The full study is ``benchmarks/smoothing_study.py``; these tests check its core claims on two
 ratios and two smoothing scales: smoothed steady turning converges to the exact model as
@@ -13,14 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chs_ocp.model import Model, load_model
-from chs_ocp.steady import (
+from chs_ocp.control.steady import (
     jacobian_eigenvalues,
     kinematic_guess,
     rk4_step_limit,
     stable_step,
     steady_state,
 )
+from chs_ocp.physics.model import Model, load_model
 
 MODEL = Path(__file__).resolve().parents[1] / "models" / "mbc_coal_dust.toml"
 #: Default velocity smoothing scale recommended by the study [m/s].

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from chs_ocp import smooth
-from chs_ocp.model import load_model
-from chs_ocp.params import GRAVITY
-from chs_ocp.terrain import TRACK_FORCE_OUTPUTS, pressure, track_forces, tractive_effort
+from chs_ocp.config.params import GRAVITY
+from chs_ocp.physics import smooth
+from chs_ocp.physics.model import load_model
+from chs_ocp.physics.terrain import TRACK_FORCE_OUTPUTS, pressure, track_forces, tractive_effort
 
 MODEL = load_model("models/mbc_coal_dust.toml")
 TERRAIN = MODEL.params.terrain

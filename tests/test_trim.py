@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chs_ocp.model import load_model
-from chs_ocp.simulate import SimOptions, simulate
-from chs_ocp.trim import ReferencePath, TrimError, TrimOptions, trim
+from chs_ocp.control.trim import ReferencePath, TrimError, TrimOptions, trim
+from chs_ocp.physics.model import load_model
+from chs_ocp.sim.simulate import SimOptions, simulate
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 ONE = load_model(MODELS / "mbc_coal_dust.toml")

@@ -1,0 +1,1 @@
+"""Configuration: parameter declarations, model files and their errors."""

@@ -1,0 +1,1 @@
+"""The mine: room-and-pillar layouts, paths with Frenet coordinates, clearances."""

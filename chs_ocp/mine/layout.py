@@ -1,0 +1,334 @@
+"""Room-and-pillar mine layouts: entries, crosscuts and the pillar polygons between them.
+
+Geometry (a 3-entry, 2-crosscut panel at 90 degrees; ``E`` entry width, ``C`` crosscut width,
+``Lp`` pillar length along the entries, ``Wp`` pillar width across them)::
+
+      y                          solid coal (barrier)
+      ^   ==============================================================
+      |    entry 3   (y = 2 (Wp + E))
+      |   +----------+     +------------------+     +----------+
+      |   |  pillar  |  C  |      pillar      |     |  pillar  |   Wp
+      |   +----------+     +------------------+     +----------+
+      |    entry 2   (y = Wp + E)                                        E
+      |   +----------+     +------------------+     +----------+
+      |   |  pillar  |     |        Lp        |     |  pillar  |
+      |   +----------+     +------------------+     +----------+
+      |    entry 1   (y = 0) -------------------------------------------> x
+      |   ==============================================================
+      |              crosscut 1 (x = 0)       crosscut 2 (x = Lp + C / sin a)
+                                 solid coal (barrier)
+
+Conventions (decisions of this module):
+
+- Entries run along +x. Entry ``k`` (1-based) has its centreline at
+  ``y = (k - 1) (pillar_width + entry_width)``.
+- Crosscut ``k`` has its centreline through ``(x_k, 0)``, ``x_k = (k - 1) (pillar_length +
+  crosscut_width / sin a)``, in the direction ``(cos a, sin a)`` with ``a = crosscut_angle``
+  measured counter-clockwise from the entry direction (+x) to the crosscut. At ``a = 60``
+  degrees the pillars are parallelograms leaning forward.
+- Widths are measured perpendicular to the opening; ``pillar_length`` is the length of a
+  pillar's rib along an entry and ``pillar_width`` the distance between the two entry ribs of a
+  pillar, so every pillar has the area ``pillar_length x pillar_width``.
+- Pillars fill the grid between the entries; the entries also run one full pillar beyond the
+  first and the last crosscut, so every crosscut has pillars on both sides
+  (``(n_entries - 1) x (n_crosscuts + 1)`` pillars). Beyond the outer entries is solid coal,
+  represented by two convex *barrier* blocks (``pillar_width`` deep) along the outer ribs,
+  spanning the pillar columns. Beyond the outer pillar columns the entries are open.
+
+Every polygon is a ``(4, 2)`` array of vertices [m], counter-clockwise and convex (what the
+clearance functions of :mod:`chs_ocp.mine.clearance` require). :func:`path_entry_to_crosscut` builds
+the standard path of a crosscut turn. :func:`layout_from_dict` reads the
+``[mine]`` table of a scenario file (every key required, unknown keys rejected) and reports a
+:class:`MineError` naming the source and the dotted key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from chs_ocp.config.errors import InputFileError
+from chs_ocp.config.params import ParameterError
+from chs_ocp.mine.path import Path, Straight, Turn
+
+__all__ = ["MineError", "MineLayout", "layout_from_dict", "path_entry_to_crosscut"]
+
+
+class MineError(InputFileError):
+    """A mine table (e.g. ``[mine]`` of a scenario file) is invalid.
+
+    The message names the source and the dotted key, e.g.
+    ``"problems/x.toml: key 'mine.entry_width': must be > 0 [m], got -1"`` (see
+    :class:`chs_ocp.config.errors.InputFileError`).
+    """
+
+
+_UNITS = {
+    "entry_width": "m",
+    "crosscut_width": "m",
+    "pillar_length": "m",
+    "pillar_width": "m",
+    "crosscut_angle_deg": "deg",
+    "n_entries": "-",
+    "n_crosscuts": "-",
+}
+_COUNTS = {"n_entries": 2, "n_crosscuts": 1}  # integer fields and their minimum
+
+
+@dataclass(frozen=True)
+class MineLayout:
+    """A room-and-pillar panel (conventions in the module docstring).
+
+    Attributes
+    ----------
+    entry_width : float
+        Width of every entry [m], > 0 (typically 5.5-6.1 m).
+    crosscut_width : float
+        Width of every crosscut, perpendicular to it [m], > 0.
+    pillar_length : float
+        Rib length of a pillar along the entries [m], > 0.
+    pillar_width : float
+        Pillar width across the entries (between its two entry ribs) [m], > 0.
+    crosscut_angle_deg : float
+        Angle from the entry direction (+x) to the crosscut direction [deg], in (0, 180);
+        90 (square pillars) or 60 (parallelograms) in practice.
+    n_entries : int
+        Number of parallel entries, >= 2.
+    n_crosscuts : int
+        Number of crosscuts, >= 1.
+    """
+
+    entry_width: float = 6.0
+    crosscut_width: float = 6.0
+    pillar_length: float = 24.0
+    pillar_width: float = 18.0
+    crosscut_angle_deg: float = 90.0
+    n_entries: int = 3
+    n_crosscuts: int = 3
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value, unit = getattr(self, f.name), _UNITS[f.name]
+            if f.name in _COUNTS:
+                if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                    self._fail(f.name, f"must be an integer [{unit}], got {value!r}")
+                if value < _COUNTS[f.name]:
+                    self._fail(f.name, f"must be >= {_COUNTS[f.name]} [{unit}], got {value}")
+                object.__setattr__(self, f.name, int(value))
+                continue
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (
+                    math.isfinite(value)):
+                self._fail(f.name, f"must be a finite number [{unit}], got {value!r}")
+            object.__setattr__(self, f.name, float(value))
+            if f.name == "crosscut_angle_deg":
+                if not 0.0 < value < 180.0:
+                    self._fail(f.name, f"must be in (0, 180) [{unit}], got {value:g}")
+            elif value <= 0.0:
+                self._fail(f.name, f"must be > 0 [{unit}], got {value:g}")
+
+    def _fail(self, name: str, detail: str) -> None:
+        raise ParameterError("MineLayout", name, detail)
+
+    @property
+    def crosscut_angle(self) -> float:
+        """Crosscut angle ``a`` [rad]."""
+        return math.radians(self.crosscut_angle_deg)
+
+    @property
+    def entry_pitch(self) -> float:
+        """Distance between neighbouring entry centrelines, ``pillar_width + entry_width`` [m]."""
+        return self.pillar_width + self.entry_width
+
+    @property
+    def crosscut_pitch(self) -> float:
+        """Distance along x between crosscut centrelines, ``Lp + C / sin a`` [m]."""
+        return self.pillar_length + self.crosscut_width / math.sin(self.crosscut_angle)
+
+    def _check_index(self, name: str, k: int, count: int) -> None:
+        if isinstance(k, bool) or not isinstance(k, numbers.Integral) or not 1 <= k <= count:
+            raise ValueError(f"{name} must be an integer in 1..{count}, got {k!r}")
+
+    def entry_centreline(self, k: int) -> tuple[np.ndarray, float]:
+        """Centreline of entry ``k`` (1-based).
+
+        Returns
+        -------
+        point : numpy.ndarray, shape (2,)
+            The point of the centreline at ``x = 0`` [m].
+        heading : float
+            Its direction, 0 [rad] (+x).
+        """
+        self._check_index("entry", k, self.n_entries)
+        return np.array([0.0, (k - 1) * self.entry_pitch]), 0.0
+
+    def crosscut_centreline(self, k: int) -> tuple[np.ndarray, float]:
+        """Centreline of crosscut ``k`` (1-based).
+
+        Returns
+        -------
+        point : numpy.ndarray, shape (2,)
+            Where it crosses the centreline of entry 1 (``y = 0``) [m].
+        heading : float
+            Its direction, ``crosscut_angle`` [rad] (towards increasing entry numbers).
+        """
+        self._check_index("crosscut", k, self.n_crosscuts)
+        return np.array([(k - 1) * self.crosscut_pitch, 0.0]), self.crosscut_angle
+
+    def intersection(self, entry: int, crosscut: int) -> np.ndarray:
+        """Crossing point of the centrelines of an entry and a crosscut, shape (2,) [m]."""
+        y = self.entry_centreline(entry)[0][1]
+        x = self.crosscut_centreline(crosscut)[0][0] + y / math.tan(self.crosscut_angle)
+        return np.array([x, y])
+
+    def _block(self, y_low: float, y_high: float, x_left: float, x_right: float,
+               lean: float) -> np.ndarray:
+        """Counter-clockwise quadrilateral whose x-edges shift by ``lean`` per metre of y."""
+        return np.array([[x_left + lean * y_low, y_low], [x_right + lean * y_low, y_low],
+                         [x_right + lean * y_high, y_high], [x_left + lean * y_high, y_high]])
+
+    def pillars(self) -> list[np.ndarray]:
+        """Pillar polygons, row by row (between entry ``k`` and ``k + 1``), left to right.
+
+        Returns
+        -------
+        list of numpy.ndarray, each shape (4, 2)
+            ``(n_entries - 1) * (n_crosscuts + 1)`` convex counter-clockwise quadrilaterals [m]:
+            rectangles at 90 degrees, parallelograms otherwise.
+        """
+        lean = 1.0 / math.tan(self.crosscut_angle)
+        half_cut = 0.5 * self.crosscut_width / math.sin(self.crosscut_angle)
+        blocks = []
+        for row in range(self.n_entries - 1):
+            y_low = row * self.entry_pitch + 0.5 * self.entry_width
+            for col in range(-1, self.n_crosscuts):  # between crosscut col + 1 and col + 2
+                x_left = col * self.crosscut_pitch + half_cut
+                blocks.append(self._block(y_low, y_low + self.pillar_width, x_left,
+                                          x_left + self.pillar_length, lean))
+        return blocks
+
+    def barriers(self) -> list[np.ndarray]:
+        """Solid coal beyond the outer entries: two rectangles ``pillar_width`` deep [m].
+
+        Returns
+        -------
+        list of numpy.ndarray, each shape (4, 2)
+            Below entry 1, then above entry ``n_entries``; each spans the x-range of the
+            pillar columns.
+        """
+        corners = np.vstack(self.pillars())
+        x_min, x_max = corners[:, 0].min(), corners[:, 0].max()
+        half = 0.5 * self.entry_width
+        top = (self.n_entries - 1) * self.entry_pitch + half
+        return [self._block(-half - self.pillar_width, -half, x_min, x_max, 0.0),
+                self._block(top, top + self.pillar_width, x_min, x_max, 0.0)]
+
+    def obstacles(self) -> list[np.ndarray]:
+        """Every solid polygon: :meth:`pillars` then :meth:`barriers`."""
+        return self.pillars() + self.barriers()
+
+    def to_dict(self) -> dict[str, float | int]:
+        """The ``[mine]`` table: field names as keys, SI units (angle in degrees)."""
+        return dataclasses.asdict(self)
+
+
+def layout_from_dict(data: Mapping[str, Any], source: str = "<dict>",
+                     prefix: str = "mine") -> MineLayout:
+    """Build a :class:`MineLayout` from a ``[mine]`` table.
+
+    Parameters
+    ----------
+    data : mapping
+        Every field of :class:`MineLayout` (``entry_width``, ``crosscut_width``,
+        ``pillar_length``, ``pillar_width`` [m], ``crosscut_angle_deg`` [deg], ``n_entries``,
+        ``n_crosscuts``); no other keys.
+    source : str
+        File the table came from, for error messages.
+    prefix : str
+        Dotted prefix of the keys in error messages (the table's name).
+
+    Returns
+    -------
+    MineLayout
+
+    Raises
+    ------
+    MineError
+        Not a table, an unknown or missing key, or an invalid value; names ``source`` and the
+        key, e.g. ``"problems/x.toml: key 'mine.entry_width': must be > 0 [m], got -1"``.
+    """
+    if not isinstance(data, Mapping):
+        raise MineError(source, prefix, f"must be a table, got {type(data).__name__}")
+    known = tuple(_UNITS)
+    for key in data:
+        if key not in known:
+            raise MineError(source, f"{prefix}.{key}",
+                            f"unknown key (known: {', '.join(known)})")
+    for key in known:
+        if key not in data:
+            raise MineError(source, f"{prefix}.{key}", f"missing required key [{_UNITS[key]}]")
+    try:
+        return MineLayout(**data)
+    except ParameterError as exc:
+        raise MineError(source, f"{prefix}.{exc.fields[0]}", exc.detail) from exc
+
+
+def path_entry_to_crosscut(
+    layout: MineLayout,
+    entry: int,
+    crosscut: int,
+    side: Literal["left", "right"] = "left",
+    approach: float = 40.0,
+    exit: float = 30.0,
+    radius: float = 12.0,
+    transition_length: float = 4.0,
+    resolution: float = 0.1,
+    extension: float = 50.0,
+) -> Path:
+    """Path along an entry centreline (+x), turning into a crosscut centreline and along it.
+
+    The turn is symmetric, so it leaves the entry centreline and joins the crosscut centreline
+    at the same tangent distance from their crossing point.
+
+    Parameters
+    ----------
+    layout : MineLayout
+        The mine.
+    entry, crosscut : int
+        1-based numbers of the entry travelled and of the crosscut turned into.
+    side : {"left", "right"}
+        Turn direction: left into the crosscut towards entry ``entry + 1`` (a turn by the
+        crosscut angle), right towards ``entry - 1`` (by 180 degrees minus it).
+    approach : float
+        Straight along the entry before the turn [m], > 0.
+    exit : float
+        Straight along the crosscut after the turn [m], > 0.
+    radius, transition_length : float
+        Of the :class:`chs_ocp.mine.path.Turn` [m].
+    resolution, extension : float
+        Of the :class:`chs_ocp.mine.path.Path` [m].
+
+    Returns
+    -------
+    Path
+        Starting on the entry centreline, heading +x.
+    """
+    if side not in ("left", "right"):
+        raise ValueError(f"side must be 'left' or 'right', got {side!r}")
+    crossing = layout.intersection(entry, crosscut)
+    if (side == "left" and entry == layout.n_entries) or (side == "right" and entry == 1):
+        raise ValueError(f"a {side} turn from entry {entry} leads into the solid coal "
+                         f"beyond the outer entry")
+    angle = layout.crosscut_angle_deg if side == "left" else layout.crosscut_angle_deg - 180.0
+    turn = Turn(angle, radius, transition_length)
+    alone = Path.from_segments((0.0, 0.0, 0.0), [turn], resolution, 0.0)
+    xe, ye, theta, _ = (float(v) for v in alone.point(alone.length))
+    tangent = xe - ye / math.tan(theta)  # the crossing of the two straight lines
+    start = (crossing[0] - tangent - approach, crossing[1], 0.0)
+    return Path.from_segments(start, [Straight(approach), turn, Straight(exit)], resolution,
+                              extension)

@@ -1,0 +1,1 @@
+"""NMPC: prediction model, program, options, separating lines, controller, closed loop."""

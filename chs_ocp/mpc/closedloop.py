@@ -1,0 +1,212 @@
+"""Closed-loop NMPC on the full nonlinear plant: measurement noise, logging and metrics.
+
+The plant is :func:`chs_ocp.sim.simulate.simulate` of the full chain model (CVODES, its own
+adaptive step, reltol 1e-6) under a zero-order hold of one control period; its parameters may
+differ from the controller's (terrain mismatch). The controller sees the state through
+:class:`NoisySensor` (Gaussian noise on the poses and velocities, seeded: the same inputs
+give the same run). :func:`run_nmpc` returns the simulation with the controller's log as
+outputs and every metric the NMPC reports.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from chs_ocp.control.pathfollow import run_closed_loop
+from chs_ocp.mine.clearance import exact_clearances
+from chs_ocp.mine.layout import MineLayout
+from chs_ocp.mpc.controller import NMPC
+from chs_ocp.physics.model import Model
+from chs_ocp.sim.results import Result
+
+__all__ = ["NoiseSpec", "NoisySensor", "run_nmpc"]
+
+
+@dataclass(frozen=True)
+class NoiseSpec:
+    """Standard deviations of the measurement noise (white, Gaussian, per period).
+
+    Attributes
+    ----------
+    position : float
+        On ``X_i, Y_i`` [m].
+    heading_deg : float
+        On ``theta_i`` [deg].
+    velocity : float
+        On ``vx_i, vy_i`` [m/s] (and ``omega_i``, in rad/s, scaled by 1 m).
+    seed : int
+        Seed of the generator.
+    """
+
+    position: float = 0.0
+    heading_deg: float = 0.0
+    velocity: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("position", "heading_deg", "velocity"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"NoiseSpec.{name} must be a finite number >= 0, got {value!r}")
+
+    def sigma(self, n_mbc: int) -> np.ndarray:
+        """Standard deviation of every state component (6N,)."""
+        one = [self.position, self.position, math.radians(self.heading_deg),
+               self.velocity, self.velocity, self.velocity]
+        return np.tile(one, n_mbc)
+
+
+class NoisySensor:
+    """``u(t, x)`` that passes ``x`` plus noise to a controller (step protocol).
+
+    Parameters
+    ----------
+    controller : NMPC
+        The controller.
+    noise : NoiseSpec
+        The noise.
+    """
+
+    def __init__(self, controller: NMPC, noise: NoiseSpec) -> None:
+        self.controller = controller
+        self.noise = noise
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart the noise sequence and the controller."""
+        self._rng = np.random.default_rng(self.noise.seed)
+        self.controller.reset()
+
+    def step(self, t: float, x) -> np.ndarray:
+        """The controller's input for the measured state."""
+        x = np.asarray(x, dtype=float)
+        sigma = self.noise.sigma(self.controller.model.n_mbc)
+        return self.controller.step(t, x + sigma * self._rng.standard_normal(x.shape))
+
+    __call__ = step
+
+
+def _log_outputs(controller: NMPC, n: int) -> dict[str, np.ndarray]:
+    """Per-period controller records as outputs of length ``n`` (the last sample repeated)."""
+    log = controller.log
+    codes = {"": 0.0, "shifted_plan": 1.0, "stop": 2.0}
+    columns = {
+        "mpc_solve_time_s": [r.solve_time_s for r in log],
+        "mpc_iterations": [float(r.iterations) for r in log],
+        "mpc_max_slack_m": [r.max_slack for r in log],
+        "mpc_fallback": [codes[r.fallback] for r in log],
+    }
+    out = {}
+    for name, values in columns.items():
+        v = np.full(n, np.nan)
+        v[: min(n, len(values))] = values[:n]
+        if len(values) and len(values) < n:
+            v[len(values):] = values[-1]
+        out[name] = v
+    return out
+
+
+def run_nmpc(
+    plant: Model,
+    controller: NMPC,
+    x0,
+    t_final: float,
+    layout: MineLayout | None = None,
+    noise: NoiseSpec | None = None,
+    progress: Callable[..., None] | None = None,
+    route_tolerance: float = 1.0,
+) -> Result:
+    """Run the NMPC on the plant and measure it.
+
+    Parameters
+    ----------
+    plant : Model
+        The plant (may differ from ``controller.model``).
+    controller : NMPC
+        The controller (reset first).
+    x0 : array_like, shape (6N,)
+        Initial state of the plant.
+    t_final : float
+        Duration [s].
+    layout : MineLayout, optional
+        The mine: exact clearances over time and ``min_clearance_m``.
+    noise : NoiseSpec, optional
+        Measurement noise (default none).
+    progress : callable, optional
+        ``progress(step, t, t_final, detail=...)``, the detail being the last period's solve
+        time, status and the fallback count.
+    route_tolerance : float
+        The route is completed when every MBC's final progress is within this of its stop
+        point (``controller.stop_progress``) [m].
+
+    Returns
+    -------
+    Result
+        The simulation, ``kind = "mpc"``, with outputs ``s_i``, ``ey_i``, ``epsi_i``
+        (:func:`chs_ocp.control.pathfollow.run_closed_loop`),
+        ``clearance_mbc_i``, ``clearance_pig_i`` (with a layout), ``mpc_solve_time_s``,
+        ``mpc_iterations``, ``mpc_max_slack_m``, ``mpc_fallback`` (0 none, 1 shifted plan,
+        2 stop); metrics of :func:`chs_ocp.control.pathfollow.path_metrics` plus
+        ``control_period_s``, ``solve_time_s`` (``median``, ``p95``, ``max``, ``mean``),
+        ``iterations``, ``fallbacks``, ``fallback_kinds``, ``max_slack_m``, ``build_time_s``,
+        ``final_progress_m`` per MBC, ``route_completed``. ``success``: the run completed,
+        the route too, no body touched a pillar and every dolly stayed within its travel.
+    """
+    sensor = NoisySensor(controller, NoiseSpec() if noise is None else noise)
+    period = controller.options.period
+
+    def report(step: int, t: float, t_end: float) -> None:
+        if progress is None or not controller.log:
+            return
+        last = controller.log[-1]
+        progress(step, t, t_end, detail=(f"solve {1e3 * last.solve_time_s:6.1f} ms "
+                                         f"{last.status[:24]:24s} fallbacks "
+                                         f"{controller.fallbacks}"))
+
+    result = run_closed_loop(plant, controller.path, sensor, x0, t_final, dt=period,
+                             layout=layout, progress=report)
+    result.kind = "mpc"
+    if layout is not None:
+        clearances = exact_clearances(plant, layout, result.x)
+        result.outputs.update({k: v for k, v in clearances.items() if k != "min_clearance"})
+    result.outputs.update(_log_outputs(controller, result.t.size))
+    metrics = dict(result.metrics)
+    metrics.update(controller.statistics())
+    stop = controller.stop_progress
+    final = np.array([result.outputs[f"s_{i + 1}"][-1] for i in range(plant.n_mbc)])
+    completed = bool(stop is not None and np.all(final >= stop - route_tolerance))
+    margin = metrics.get("min_dolly_margin_m")
+    metrics.update({
+        "control_period_s": period,
+        "final_progress_m": final.tolist(),
+        "route_completed": completed,
+        "success": bool(result.success and completed
+                        and metrics.get("min_clearance_m", 0.0) >= 0.0
+                        and (margin is None or margin >= 0.0)),
+    })
+    result.metrics.update(metrics)
+    result.success = metrics["success"]
+    if result.message in ("", "completed") and not result.success:
+        result.message = _why(metrics)
+    result.metadata["controller"] = {
+        "structure": str(controller.options.structure),
+        "kinematics": {k: list(v) for k, v in vars(controller.kinematics).items()},
+    }
+    return result
+
+
+def _why(metrics: dict) -> str:
+    """A short reason for an unsuccessful run that completed its time."""
+    reasons = []
+    if not metrics["route_completed"]:
+        reasons.append("the route was not completed in time")
+    if metrics.get("min_clearance_m", 0.0) < 0.0:
+        reasons.append(f"a body touched a pillar (clearance {metrics['min_clearance_m']:.3f} m)")
+    margin = metrics.get("min_dolly_margin_m")
+    if margin is not None and margin < 0.0:
+        reasons.append(f"a dolly left its travel (margin {margin:.3f} m)")
+    return "; ".join(reasons)

@@ -1,0 +1,419 @@
+"""Nonlinear model-predictive path following of every MBC: centralized and decentralized.
+
+:class:`NMPC` is a controller with the step protocol ``step(t, x) -> u`` (callable as ``u(t,
+x)``, so it plugs into :func:`chs_ocp.sim.simulate`). Every control period it
+
+1. projects every MBC on the mine path (:class:`chs_ocp.control.pathfollow.PathTracker`) and lays
+out
+   the reference over the horizon: reference points advancing at the scenario speed from each
+   MBC's own progress (stopping at the end of the route), with the feed-forward track speeds
+   of the path curvature (:meth:`chs_ocp.mpc.kinematic_model.KinematicParams.track_speeds`);
+2. shifts the previous plan one period (the warm start; the first plan is the feed-forward
+   rolled out through the kinematics) and, from its predicted body outlines, the separating
+   line between every body and each of its nearest pillars (:func:`separating_planes`);
+3. solves the program of :mod:`chs_ocp.mpc.program` (built once) and applies the first input.
+
+Structures (:class:`MPCOptions` ``structure``):
+
+- ``"centralized"``: one program over the whole chain;
+- ``"decentralized"``: one agent per MBC, as the seed chooses, each optimizing its own track
+  speeds with its own program; the poses of the other MBCs over the horizon are their shared
+  predictions of the previous period (shifted; Jacobi iteration), and every agent keeps the
+  dollies and pigs at its pin and on its boom within limits and clear of the pillars.
+
+Solvers: ``"ipopt"`` (interior point, to convergence), ``"sqp"`` (CasADi ``sqpmethod`` with the
+QP solver ``qp_solver``: ``"osqp"``, ``"qpoases"`` or ``"qrqp"``), and the real-time
+iteration ``rti = True``: one SQP step per period from the shifted plan (Diehl et al. 2005).
+
+A failed solve (solver status, an exception, a non-finite plan) triggers the fallback: the
+next input of the last good plan (the plan shifted), and once that plan is used up a
+controlled stop (every track speed ramped to zero at the acceleration limit). Each fallback
+is counted and recorded in :attr:`NMPC.log`; the controller never raises from ``step``.
+
+Compiled code: ``compile = "auto"`` JIT-compiles the program's functions with the system C
+compiler when one exists (``cc``/``gcc``/``clang`` on ``PATH``) and falls back to CasADi's
+virtual machine, with a warning, when none does or compilation fails; ``"jit"`` requires it,
+``"none"`` never compiles.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import tempfile
+import time
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from chs_ocp.control.pathfollow import PathTracker
+from chs_ocp.mine.clearance import obstacles_near
+from chs_ocp.mine.layout import MineLayout
+from chs_ocp.mine.path import Path
+from chs_ocp.mpc.kinematic_model import (
+    KinematicParams,
+    geometry_function,
+    identify_kinematics,
+    kinematic_step,
+)
+from chs_ocp.mpc.options import (
+    MPCOptions,
+    MPCStructure,
+    StepRecord,
+    accepted,
+    compile_options,
+    solver_options,
+)
+from chs_ocp.mpc.program import NlpLayout, build_nlp
+from chs_ocp.mpc.separation import obstacle, separating_planes
+from chs_ocp.physics.model import Model
+from chs_ocp.sim.simulate import InterruptWatch
+
+__all__ = [
+    "NMPC",
+    "MPCOptions",
+    "MPCStructure",
+    "StepRecord",
+    "separating_planes",
+]
+
+@functools.cache
+def _scratch_directory() -> str:
+    """A private directory of this process for the JIT's files (CasADi removes them)."""
+    return tempfile.mkdtemp(prefix="chs_ocp_jit_")
+
+
+def _advance(rows: np.ndarray, k: int) -> np.ndarray:
+    """``rows`` advanced by ``k >= 1`` rows (the last row repeated at the end)."""
+    k = min(k, len(rows))
+    return np.concatenate([rows[k:], np.repeat(rows[-1:], k, axis=0)])
+
+
+@dataclass
+class _Agent:
+    """One program, its last good plan and its warm start (centralized: one agent).
+
+    ``age`` counts the periods since the plan was made (0: this period's solve).
+    """
+
+    layout: NlpLayout
+    rollout: object
+    cols_q: np.ndarray
+    cols_u: np.ndarray
+    plan_q: np.ndarray | None = None
+    plan_u: np.ndarray | None = None
+    plan_slack: np.ndarray | None = None
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+    age: int = 0
+
+    def forget(self) -> None:
+        self.plan_q = self.plan_u = self.plan_slack = self.lam_x = self.lam_g = None
+        self.age = 0
+
+    def guess(self, q: np.ndarray, u_ff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Its plan advanced to now (poses re-anchored at ``q``, the tail rolled out) or the
+        feed-forward rolled out: poses (K+1, 3F), inputs (K, 2F)."""
+        if self.plan_q is None:
+            u = u_ff
+            poses = np.empty((len(u) + 1, q.size))
+            poses[0], first = q, 1
+        else:
+            shift = self.age + 1
+            u = _advance(self.plan_u, shift)
+            poses = _advance(self.plan_q, shift)
+            poses[0], first = q, max(1, len(poses) - shift)
+        for k in range(first, len(poses)):
+            poses[k] = np.asarray(self.rollout(poses[k - 1], u[k - 1])).ravel()
+        return poses, u
+
+    def warm_start(self, guess_q: np.ndarray, guess_u: np.ndarray) -> dict:
+        """Primal (and, after a fresh plan, dual) warm start of the program."""
+        layout = self.layout
+        slack = (np.zeros(layout.variables.shapes["slack"]) if self.plan_slack is None
+                 else _advance(self.plan_slack, self.age + 1))
+        start = {"x0": layout.variables.pack(q=guess_q, u=guess_u, slack=slack),
+                 "lam_x0": None, "lam_g0": None}
+        if self.lam_x is not None and self.age == 0:  # multipliers one node on
+            lam = self.lam_x.copy()
+            for name in ("q", "u", "slack"):
+                view = layout.variables.view(lam, name)
+                view[...] = _advance(view, 1)
+            start.update(lam_x0=lam, lam_g0=self.lam_g[layout.g_shift])
+        return start
+
+
+class NMPC:
+    """Path-following NMPC of a train along a mine path (module docstring).
+
+    Parameters
+    ----------
+    model : Model
+        The controller's model of the train (nominal parameters; the plant may differ).
+    path : Path
+        The mine path every MBC follows.
+    layout : MineLayout, optional
+        The mine (clearance constraints to its pillars and barriers); None: no clearance rows.
+    options : MPCOptions, optional
+        Options.
+    kinematics : KinematicParams, optional
+        Prediction kinematics; default identified from ``model`` at ``options.speed`` and
+        ``options.design_radius`` (:func:`chs_ocp.mpc.kinematic_model.identify_kinematics`).
+    stop_progress : sequence of float, optional
+        Progress at which each MBC stops [m] (default: MBC 1 at the end of the path, the
+        others at their initial distance behind it).
+
+    Attributes
+    ----------
+    log : list of StepRecord
+        One record per call of :meth:`step`.
+    fallbacks : int
+        Number of periods in which some agent used its fallback.
+    build_time_s : float
+        Time to build (and compile) the programs [s].
+
+    Raises
+    ------
+    ValueError
+        Options that do not fit the model or the path (naming the option): a dolly margin of
+        half the travel or more, a reference speed whose feed-forward exceeds the track-speed
+        limit in the tightest turn of the path.
+    chs_ocp.mpc.kinematic_model.IdentificationError
+        No steady turn of the model at the design speed and radius.
+    RuntimeError
+        ``compile = "jit"`` without a C compiler, or its compilation failing.
+    """
+
+    def __init__(self, model: Model, path: Path, layout: MineLayout | None = None,
+                 options: MPCOptions | None = None,
+                 kinematics: KinematicParams | None = None,
+                 stop_progress: Sequence[float] | None = None) -> None:
+        self.model = model
+        self.path = path
+        self.options = opts = MPCOptions() if options is None else options
+        dolly = model.params.dolly
+        dolly_margin = dolly.end_zone_width if opts.dolly_margin is None else opts.dolly_margin
+        if model.params.n_pig and not dolly_margin < 0.5 * (dolly.travel_max - dolly.travel_min):
+            raise ValueError(f"MPCOptions.dolly_margin = {dolly_margin} m leaves no dolly "
+                             f"travel (half the travel is "
+                             f"{0.5 * (dolly.travel_max - dolly.travel_min)} m)")
+        self.kinematics = kin = (identify_kinematics(model, opts.speed, opts.design_radius)
+                                 if kinematics is None else kinematics)
+        kappa = float(np.max(np.abs(path.point(path.grid)[3])))
+        needed = float(np.max(np.abs(kin.track_speeds(np.full(model.n_mbc, opts.speed),
+                                                      np.full(model.n_mbc, kappa)))))
+        if needed > opts.track_speed_max:
+            raise ValueError(f"MPCOptions.speed = {opts.speed} m/s needs track speeds of "
+                             f"{needed:.3f} m/s in the tightest turn of the path (radius "
+                             f"{1.0 / kappa:.2f} m), above track_speed_max = "
+                             f"{opts.track_speed_max} m/s")
+        self._stop = None if stop_progress is None else np.asarray(stop_progress, float)
+        self.obstacles = ([] if layout is None else
+                          [obstacle(layout.obstacles()[k]) for k in
+                           obstacles_near(layout, path, opts.obstacle_distance)])
+        n = model.n_mbc
+        groups = ([tuple(range(n))] if opts.structure is MPCStructure.CENTRALIZED
+                  else [(i,) for i in range(n)])
+        start = time.perf_counter()
+        plugin, solver_opts = solver_options(opts)
+        compiled = compile_options(opts.compile)
+        self._agents = [
+            _Agent(self._build(free, plugin, solver_opts, compiled, dolly_margin),
+                   kinematic_step(kin.subset(free), opts.period),
+                   np.concatenate([np.arange(3 * i, 3 * i + 3) for i in free]),
+                   np.concatenate([np.arange(2 * i, 2 * i + 2) for i in free]))
+            for free in groups]
+        self.build_time_s = time.perf_counter() - start
+        self._geometry = geometry_function(model).map(opts.horizon + 1)
+        self.reset()
+
+    def _build(self, free, plugin, solver_opts, compiled, dolly_margin) -> NlpLayout:
+        opts = self.options
+        kwargs = dict(period=opts.period, horizon=opts.horizon, n_planes=opts.n_planes,
+                      track_speed_max=opts.track_speed_max,
+                      track_accel_max=opts.track_accel_max, margin=opts.margin,
+                      dolly_margin=dolly_margin, weights=opts.weights, soft=opts.soft,
+                      solver=plugin)
+        if compiled:
+            try:  # CasADi writes the generated C into the working directory: keep it apart
+                with contextlib.chdir(_scratch_directory()):
+                    return build_nlp(self.model, self.kinematics, free,
+                                     solver_options={**solver_opts, **compiled}, **kwargs)
+            except RuntimeError as exc:
+                if opts.compile == "jit":
+                    raise
+                warnings.warn(f"NMPC: compilation failed ({str(exc).splitlines()[0]}); "
+                              "running in CasADi's virtual machine", RuntimeWarning,
+                              stacklevel=3)
+        return build_nlp(self.model, self.kinematics, free, solver_options=solver_opts,
+                         **kwargs)
+
+    # ------------------------------------------------------------------ state of the loop
+    def reset(self) -> None:
+        """Forget the plans and the applied input (a new run)."""
+        self._tracker = PathTracker(self.model, self.path)
+        self._u_applied: np.ndarray | None = None
+        self._stop_at = self._stop
+        for agent in self._agents:
+            agent.forget()
+        self.log: list[StepRecord] = []
+        self.fallbacks = 0
+
+    def __call__(self, t: float, x) -> np.ndarray:
+        return self.step(t, x)
+
+    @property
+    def stop_progress(self) -> np.ndarray | None:
+        """Progress at which each MBC stops (N,) [m] (set by the first step by default)."""
+        return self._stop_at
+
+    # ------------------------------------------------------------------ the reference
+    def _reference(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Reference poses (K+1, N, 3) and feed-forward track speeds (K, 2N).
+
+        The reference heading is the path's minus the steady sideslip of the kinematics
+        (:meth:`KinematicParams.sideslip`), so that following it keeps the centre on the path.
+        """
+        opts, n = self.options, self.model.n_mbc
+        s0 = self._tracker.errors(np.column_stack([q.reshape(n, 3), np.zeros((n, 3))])
+                                  .ravel()).s
+        if self._stop_at is None:
+            self._stop_at = self.path.length - (s0[0] - s0)
+        steps = np.arange(opts.horizon + 1)[:, None] * opts.period * opts.speed
+        s = np.maximum(np.minimum(s0[None, :] + steps, self._stop_at[None, :]), s0[None, :])
+        x, y, psi, kappa = self.path.point(s)
+        theta = q.reshape(n, 3)[:, 2]
+        psi = psi + 2.0 * np.pi * np.round((theta - psi[0]) / (2.0 * np.pi))
+        speed = np.diff(s, axis=0) / opts.period
+        u_ff = self.kinematics.track_speeds(speed, kappa[:-1])
+        heading = psi - self.kinematics.sideslip(kappa)
+        return np.stack([x, y, heading], axis=-1), np.clip(u_ff, -opts.track_speed_max,
+                                                            opts.track_speed_max)
+
+    # ------------------------------------------------------------------ one period
+    def _prepare(self, x: np.ndarray):
+        """Reference, warm starts and separating lines of this period."""
+        opts = self.options
+        q = x.reshape(self.model.n_mbc, 6)[:, :3].ravel()
+        ref, u_ff = self._reference(q)
+        guess_q = np.empty((opts.horizon + 1, q.size))
+        guess_u = np.empty_like(u_ff)
+        for agent in self._agents:
+            guess_q[:, agent.cols_q], guess_u[:, agent.cols_u] = agent.guess(
+                q[agent.cols_q], u_ff[:, agent.cols_u])
+        corners = np.asarray(self._geometry(guess_q.T)[1])  # (B, 8 (K+1))
+        bodies = corners.shape[0]
+        corners = corners.reshape(bodies, opts.horizon + 1, 4, 2).transpose(1, 0, 2, 3)
+        planes, _ = separating_planes(corners, self.obstacles, opts.n_planes)
+        return ref, u_ff, guess_q, guess_u, planes
+
+    def _solve(self, agent: _Agent, prepared) -> tuple[bool, str, dict | None, int]:
+        """Solve one agent's program: (accepted, status, solution, iterations)."""
+        ref, u_ff, guess_q, guess_u, planes = prepared
+        layout, cols_q, cols_u = agent.layout, agent.cols_q, agent.cols_u
+        free = list(layout.free)
+        p = layout.parameters.pack(poses=guess_q, u_prev=self._u_applied[cols_u],
+                                   ref=ref[:, free], u_ff=u_ff[:, cols_u],
+                                   planes=planes[:, list(layout.bodies)])
+        start = agent.warm_start(guess_q[:, cols_q], guess_u[:, cols_u])
+        with InterruptWatch() as interrupt:
+            try:
+                sol = layout.solver(start["x0"], p, layout.lbx, layout.ubx, layout.lbg,
+                                    layout.ubg, start["lam_x0"], start["lam_g0"])
+            except RuntimeError:
+                if not interrupt.seen:
+                    raise
+        if interrupt.seen:  # Ctrl-C inside the solver: stop the run, not a fallback
+            raise KeyboardInterrupt
+        stats = layout.solver.stats()
+        ok = accepted(self.options, stats, sol, layout)
+        return ok, str(stats.get("return_status", "unknown")), sol, int(
+            stats.get("iter_count", 0))
+
+    def step(self, t: float, x) -> np.ndarray:
+        """Track speeds (2N,) [m/s] for the measured state ``x`` (6N,) at time ``t`` [s].
+
+        Never raises: a failed solve, or an error anywhere in the period, is a fallback of
+        the agents concerned (recorded in :attr:`log`).
+        """
+        opts = self.options
+        step_start = time.perf_counter()
+        x = np.asarray(x, dtype=float)
+        if self._u_applied is None:  # first period: the tracks as they move now
+            self._u_applied = np.clip(self.kinematics.tracks_for(x[3::6], x[5::6]),
+                                      -opts.track_speed_max, opts.track_speed_max)
+        try:
+            prepared, failure = self._prepare(x), ""
+        except Exception as exc:
+            prepared, failure = None, f"error: {type(exc).__name__}: {exc}"
+        u = np.empty_like(self._u_applied)
+        elapsed, iterations, statuses, kinds, slack = 0.0, 0, [], [], 0.0
+        for agent in self._agents:
+            ok, status, sol = False, failure, None
+            if prepared is not None:
+                begin = time.perf_counter()
+                try:
+                    ok, status, sol, its = self._solve(agent, prepared)
+                    iterations += its
+                except Exception as exc:
+                    status = f"error: {type(exc).__name__}: {str(exc).splitlines()[0]}"
+                elapsed += time.perf_counter() - begin
+            statuses.append((status, ok))
+            if ok:
+                variables = agent.layout.variables
+                agent.plan_q = variables.view(sol["x"], "q").copy()
+                agent.plan_u = variables.view(sol["x"], "u").copy()
+                agent.plan_slack = variables.view(sol["x"], "slack").copy()
+                agent.lam_x, agent.lam_g, agent.age = sol["lam_x"], sol["lam_g"], 0
+                u[agent.cols_u] = agent.plan_u[0]
+                slack = max(slack, float(np.max(agent.plan_slack, initial=0.0)))
+            else:
+                u[agent.cols_u], kind = self._fallback(agent)
+                kinds.append(kind)
+        if kinds:
+            self.fallbacks += 1
+        u = np.clip(u, -opts.track_speed_max, opts.track_speed_max)
+        self._u_applied = u
+        self.log.append(StepRecord(
+            float(t), elapsed, iterations,
+            next((s for s, good in statuses if not good), statuses[0][0]),
+            "stop" if "stop" in kinds else (kinds[0] if kinds else ""), slack,
+            time.perf_counter() - step_start))
+        return u
+
+    def _fallback(self, agent: _Agent) -> tuple[np.ndarray, str]:
+        """The agent's next input of its last good plan, else a ramp of its tracks to rest."""
+        agent.lam_x = agent.lam_g = None
+        if agent.plan_u is not None:
+            agent.age += 1
+            if agent.age < len(agent.plan_u):
+                return agent.plan_u[agent.age], "shifted_plan"
+        rate = self.options.track_accel_max * self.options.period
+        previous = self._u_applied[agent.cols_u]
+        return previous - np.clip(previous, -rate, rate), "stop"
+
+    # ------------------------------------------------------------------ reporting
+    def statistics(self) -> dict:
+        """Solve-time percentiles, iterations and fallbacks over the run so far."""
+        if not self.log:
+            return {"steps": 0, "fallbacks": self.fallbacks}
+
+        def spread(values) -> dict:
+            v = np.asarray(values, dtype=float)
+            return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)),
+                    "max": float(np.max(v)), "mean": float(np.mean(v))}
+
+        return {
+            "steps": len(self.log),
+            "solve_time_s": spread([r.solve_time_s for r in self.log]),
+            "step_time_s": spread([r.step_time_s for r in self.log]),
+            "iterations": {"median": float(np.median([r.iterations for r in self.log])),
+                           "max": int(max(r.iterations for r in self.log))},
+            "fallbacks": self.fallbacks,
+            "fallback_kinds": {k: sum(r.fallback == k for r in self.log)
+                               for k in ("shifted_plan", "stop")},
+            "max_slack_m": float(max(r.max_slack for r in self.log)),
+            "build_time_s": self.build_time_s,
+        }

@@ -1,0 +1,336 @@
+"""The NMPC's nonlinear program: built once per controller, solved every control period.
+
+One builder serves both structures of :mod:`chs_ocp.mpc.controller`: the decision variables are the
+predicted poses and track speeds of a set of *free* MBCs (all of them for the centralized
+controller, one for each agent of the decentralized one); every other MBC's poses over the
+horizon are parameters (its neighbours' shared predictions). Multiple shooting on the
+kinematics of :mod:`chs_ocp.mpc.kinematic_model` over ``K`` periods ``T_s``, stage-wise variables
+``[q_0, u_0, q_1, u_1, σ_1, …, q_K, σ_K]`` (poses, track speeds, slacks).
+
+Cost (a sum over the nodes ``k = 1..K``, the last weighted ``terminal`` times more)::
+
+    lateral e_y² + heading e_psi² + progress e_s²          per free MBC, about its reference
+  + track |u_k - u_ff,k|² + rate |u_k - u_k-1|²              per free MBC (u_-1: applied input)
+  + dolly (e_D - e_mid)²                                    per dolly touching a free MBC
+  + slack_linear σ + slack_quadratic σ²                     every slack
+
+``e_s, e_y`` are the along- and cross-track components of the MBC centre's offset from its
+reference point and ``e_psi`` the heading error there (the reference point, tangent and
+feed-forward track speeds ``u_ff`` are parameters, computed from the mine path by the
+controller).
+
+Constraints: the shooting gaps; the initial poses; ``|u| <= V_max`` (bounds); ``|u_k -
+u_k-1| <= a_max T_s``; dolly travel ``e_min + m_d - σ <= e_D <= e_max - m_d + σ``; and for
+every body touching a free MBC and each of its ``M`` nearest obstacles the four corners
+beyond a *separating line* ``n . c >= h + margin - σ`` (the line, a parameter, is the
+separating axis of the body's predicted outline and the obstacle, recomputed every period
+from the shifted previous plan: a conservative, smooth and cheap form of the clearance, since
+a convex body on the far side of a line is clear of a convex obstacle on the near side).
+The slacks make every step feasible; ``soft = False`` fixes them at zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from chs_ocp.mpc.kinematic_model import KinematicParams, geometry_function, kinematic_step
+from chs_ocp.physics.model import Model
+
+__all__ = ["MPCWeights", "NlpLayout", "Packer", "build_nlp", "relevant_links"]
+
+
+@dataclass(frozen=True)
+class MPCWeights:
+    """Weights of the NMPC cost (see the module docstring).
+
+    Attributes
+    ----------
+    lateral, heading, progress : float
+        Path-following errors [1/m², 1/rad², 1/m²].
+    track, rate : float
+        Track-speed deviation from the feed-forward and its change per period [s²/m²].
+    dolly : float
+        Dolly offset from mid-travel [1/m²].
+    terminal : float
+        Factor on the path terms of the last node [-].
+    slack_linear, slack_quadratic : float
+        Exact-penalty weights of the slacks [1/m, 1/m²].
+    """
+
+    lateral: float = 20.0
+    heading: float = 20.0
+    progress: float = 2.0
+    track: float = 0.5
+    rate: float = 20.0
+    dolly: float = 1.0
+    terminal: float = 5.0
+    slack_linear: float = 1.0e3
+    slack_quadratic: float = 1.0e4
+
+    def __post_init__(self) -> None:
+        for name, value in vars(self).items():
+            if not (isinstance(value, int | float) and np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"MPCWeights.{name} must be a finite number >= 0, "
+                                 f"got {value!r}")
+
+
+class Packer:
+    """Named blocks of a flat vector (parameters or variables), in order.
+
+    Parameters
+    ----------
+    blocks : sequence of (str, tuple of int)
+        Name and shape of each block; a block is stored row-major.
+    """
+
+    def __init__(self, blocks) -> None:
+        self.shapes = dict(blocks)
+        self.offsets: dict[str, int] = {}
+        size = 0
+        for name, shape in self.shapes.items():
+            self.offsets[name] = size
+            size += int(np.prod(shape))
+        self.size = size
+
+    def pack(self, **values) -> np.ndarray:
+        """The flat vector of every block (missing blocks: zero)."""
+        flat = np.zeros(self.size)
+        for name, value in values.items():
+            self.view(flat, name)[...] = value
+        return flat
+
+    def view(self, flat: np.ndarray, name: str) -> np.ndarray:
+        """A view of one block of ``flat`` in its shape."""
+        start = self.offsets[name]
+        shape = self.shapes[name]
+        return flat[start : start + int(np.prod(shape))].reshape(shape)
+
+
+def relevant_links(n_mbc: int, n_pig: int, free: tuple[int, ...]) -> tuple[int, ...]:
+    """Pigs (0-based) whose pin or dolly is on a free MBC (pig j joins MBCs j and j+1)."""
+    return tuple(j for j in range(n_pig) if j in free or j + 1 in free)
+
+
+class NlpLayout(NamedTuple):
+    """A built NMPC program and how to fill and read it.
+
+    Attributes
+    ----------
+    solver : callable
+        The ``nlpsol`` behind the block order (:class:`_Reordered`): ``solver(x0, p, lbx,
+        ubx, lbg, ubg, lam_x0, lam_g0) -> dict`` of flat arrays, and ``stats()``.
+    variables, parameters : Packer
+        Blocks ``q`` (K+1, 3F), ``u`` (K, 2F), ``slack`` (K, S) (nodes 1..K) and ``poses``
+        (K+1, 3N), ``u_prev`` (2F), ``ref`` (K+1, F, 3), ``u_ff`` (K, 2F), ``planes``
+        (K+1, B, M, 3).
+    lbx, ubx, lbg, ubg : numpy.ndarray
+        Bounds.
+    free : tuple of int
+        The free MBCs (0-based).
+    bodies : tuple of int
+        Bodies with clearance rows (indices into ``clearance_names``).
+    links : tuple of int
+        Pigs with dolly rows.
+    g_shift : numpy.ndarray of int
+        For every constraint row, the row of the same constraint one node later (itself at
+        the last node): ``lam_g[g_shift]`` shifts the multipliers with the plan.
+    """
+
+    solver: _Reordered
+    variables: Packer
+    parameters: Packer
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    free: tuple[int, ...]
+    bodies: tuple[int, ...]
+    links: tuple[int, ...]
+    g_shift: np.ndarray
+
+
+def build_nlp(
+    model: Model,
+    kin: KinematicParams,
+    free: tuple[int, ...],
+    *,
+    period: float,
+    horizon: int,
+    n_planes: int,
+    track_speed_max: float,
+    track_accel_max: float,
+    margin: float,
+    dolly_margin: float,
+    weights: MPCWeights,
+    soft: bool,
+    solver: str,
+    solver_options: dict,
+) -> NlpLayout:
+    """Build the program of the module docstring for the MBCs ``free``.
+
+    Parameters
+    ----------
+    model : Model
+        The train (geometry, dolly limits).
+    kin : KinematicParams
+        Prediction kinematics of every MBC.
+    free : tuple of int
+        Free MBCs (0-based, increasing).
+    period : float
+        Control period ``T_s`` [s].
+    horizon : int
+        Number of periods ``K``.
+    n_planes : int
+        Separating lines per body and node ``M`` (its nearest obstacles).
+    track_speed_max, track_accel_max : float
+        ``V_max`` [m/s] and ``a_max`` [m/s²].
+    margin, dolly_margin : float
+        Clearance to the obstacles [m] and distance kept from the dolly travel limits [m].
+    weights : MPCWeights
+        Cost weights.
+    soft : bool
+        Slacks on the dolly and clearance rows (else they are hard).
+    solver : str
+        CasADi ``nlpsol`` plugin (``"ipopt"``, ``"sqpmethod"``, ``"fatrop"``).
+    solver_options : dict
+        Its options (incl. ``jit``).
+
+    Returns
+    -------
+    NlpLayout
+    """
+    params = model.params
+    n, k_hor, nf = params.n_mbc, int(horizon), len(free)
+    links = relevant_links(n, params.n_pig, free)
+    bodies = tuple(free) + tuple(n + j for j in links)
+    n_slack = 2 * len(links) + len(bodies)
+    geometry = geometry_function(model)
+    step = kinematic_step(kin.subset(free), period)
+    dolly = params.dolly
+    mid = 0.5 * (dolly.travel_min + dolly.travel_max)
+
+    variables = Packer([("q", (k_hor + 1, 3 * nf)), ("u", (k_hor, 2 * nf)),
+                        ("slack", (k_hor, n_slack))])  # slack row k - 1: node k
+    parameters = Packer([("poses", (k_hor + 1, 3 * n)), ("u_prev", (2 * nf,)),
+                         ("ref", (k_hor + 1, nf, 3)), ("u_ff", (k_hor, 2 * nf)),
+                         ("planes", (k_hor + 1, len(bodies), n_planes, 3))])
+    q = [ca.SX.sym(f"q_{k}", 3 * nf) for k in range(k_hor + 1)]
+    u = [ca.SX.sym(f"u_{k}", 2 * nf) for k in range(k_hor)]
+    slack = [None] + [ca.SX.sym(f"slack_{k}", n_slack) for k in range(1, k_hor + 1)]
+    p = ca.SX.sym("p", parameters.size)
+
+    def block(name: str, k: int) -> ca.SX:
+        shape = parameters.shapes[name]
+        width = int(np.prod(shape[1:]))
+        start = parameters.offsets[name] + k * width
+        return p[start : start + width]
+
+    u_prev = p[parameters.offsets["u_prev"] : parameters.offsets["u_prev"] + 2 * nf]
+    cost = 0.0
+    g, lbg, ubg = [], [], []
+    row_keys: list[tuple[str, int, int]] = []  # (kind, node, index within kind and node)
+    counts: dict[tuple[str, int], int] = {}
+
+    def add(row, low, high, kind: str, k: int) -> None:
+        start = counts.get((kind, k), 0)
+        counts[(kind, k)] = start + row.numel()
+        row_keys.extend((kind, k, start + j) for j in range(row.numel()))
+        g.append(row)
+        lbg.extend([low] * row.numel())
+        ubg.extend([high] * row.numel())
+
+    add(q[0] - ca.vertcat(*[block("poses", 0)[3 * i : 3 * i + 3] for i in free]), 0.0, 0.0,
+        "initial", 0)
+    rate = track_accel_max * period
+    for k in range(k_hor + 1):
+        if k < k_hor:
+            add(q[k + 1] - step(q[k], u[k]), 0.0, 0.0, "gap", k)
+            previous = u_prev if k == 0 else u[k - 1]
+            add(u[k] - previous, -rate, rate, "rate", k)
+            cost += weights.track * ca.sumsqr(u[k] - block("u_ff", k))
+            cost += weights.rate * ca.sumsqr(u[k] - previous)
+        if k == 0:
+            continue
+        cost += weights.slack_linear * ca.sum1(slack[k])
+        cost += weights.slack_quadratic * ca.sumsqr(slack[k])
+        factor = weights.terminal if k == k_hor else 1.0
+        known = block("poses", k)
+        full = ca.vertcat(*[q[k][3 * free.index(i) : 3 * free.index(i) + 3] if i in free
+                            else known[3 * i : 3 * i + 3] for i in range(n)])
+        ref = block("ref", k)
+        for a in range(nf):
+            x, y, theta = q[k][3 * a], q[k][3 * a + 1], q[k][3 * a + 2]
+            rx, ry, psi = ref[3 * a], ref[3 * a + 1], ref[3 * a + 2]
+            dx, dy = x - rx, y - ry
+            along = ca.cos(psi) * dx + ca.sin(psi) * dy
+            across = -ca.sin(psi) * dx + ca.cos(psi) * dy
+            cost += factor * (weights.lateral * across**2 + weights.heading * (theta - psi)**2
+                              + weights.progress * along**2)
+        e_d, corners = geometry(full)
+        for r, j in enumerate(links):
+            cost += weights.dolly * (e_d[j] - mid) ** 2
+            add(e_d[j] + slack[k][2 * r], dolly.travel_min + dolly_margin, ca.inf, "dolly", k)
+            add(e_d[j] - slack[k][2 * r + 1], -ca.inf, dolly.travel_max - dolly_margin,
+                "dolly", k)
+        planes = block("planes", k)
+        for r, b in enumerate(bodies):
+            sigma = slack[k][2 * len(links) + r]
+            for m in range(n_planes):
+                nx, ny, h = (planes[3 * (r * n_planes + m) + c] for c in range(3))
+                for c in range(4):
+                    add(nx * corners[b, 2 * c] + ny * corners[b, 2 * c + 1] - h + sigma,
+                        margin, ca.inf, "clearance", k)
+
+    # Stage-wise order for the solver: (block, row) of every stage's pieces, in order.
+    stages = [[("q", k), ("u", k)] + ([("slack", k - 1)] if k else []) for k in range(k_hor)]
+    stages.append([("q", k_hor), ("slack", k_hor - 1)])
+    symbols = {"q": q, "u": u, "slack": slack[1:]}
+    w = ca.vertcat(*[symbols[name][row] for stage in stages for name, row in stage])
+    order = np.concatenate([variables.offsets[name] + row * variables.shapes[name][1]
+                            + np.arange(variables.shapes[name][1])
+                            for stage in stages for name, row in stage])
+    index = {key: r for r, key in enumerate(row_keys)}
+    g_shift = np.array([index.get((kind, k + 1, j), r)
+                        for r, (kind, k, j) in enumerate(row_keys)])
+    nlp = {"x": w, "p": p, "f": cost, "g": ca.vertcat(*g)}
+    nlp_solver = ca.nlpsol(f"nmpc_{'_'.join(str(i + 1) for i in free)}", solver, nlp,
+                           solver_options)
+    lower = variables.pack(q=-np.inf, u=-track_speed_max, slack=0.0)
+    upper = variables.pack(q=np.inf, u=track_speed_max, slack=np.inf if soft else 0.0)
+    return NlpLayout(_Reordered(nlp_solver, order), variables, parameters, lower, upper,
+                     np.array(lbg), np.array(ubg), tuple(free), bodies, links, g_shift)
+
+
+class _Reordered:
+    """An ``nlpsol`` whose variable vector is used in block order by its callers.
+
+    The solver sees the stage-wise order (what structure-exploiting solvers such as fatrop
+    need); callers pack and read variables block-wise (:class:`Packer`).
+    """
+
+    def __init__(self, solver: ca.Function, order: np.ndarray) -> None:
+        self.solver = solver
+        self.order = order
+
+    def __call__(self, x0, p, lbx, ubx, lbg, ubg, lam_x0=None, lam_g0=None) -> dict:
+        o = self.order
+        args = {"x0": x0[o], "p": p, "lbx": lbx[o], "ubx": ubx[o], "lbg": lbg, "ubg": ubg}
+        if lam_x0 is not None:
+            args["lam_x0"] = lam_x0[o]
+        if lam_g0 is not None:
+            args["lam_g0"] = lam_g0
+        sol = self.solver(**args)
+        out = {k: np.asarray(v).ravel() for k, v in sol.items()}
+        for key in ("x", "lam_x"):
+            back = np.empty_like(out[key])
+            back[o] = out[key]
+            out[key] = back
+        return out
+
+    def stats(self) -> dict:
+        """The solver's statistics of the last call."""
+        return self.solver.stats()

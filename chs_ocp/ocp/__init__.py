@@ -1,0 +1,1 @@
+"""Trajectory optimization: the problem, its transcriptions, standard problems."""

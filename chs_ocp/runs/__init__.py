@@ -1,0 +1,1 @@
+"""Runs of scenario files: one module per run kind, shared outputs and metrics."""

@@ -1,0 +1,78 @@
+"""One entry point for every run kind of a scenario file: :func:`run_scenario`.
+
+``RUN_KINDS`` maps a scenario's ``run`` to the function of its run module; each run module
+imports only downwards (:mod:`chs_ocp.runs.common` and the layers below), so adding a run
+kind is a new module and a row here.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+
+from chs_ocp.physics.model import Model
+from chs_ocp.runs.common import add_mine_and_path, background, model_options, write_outputs
+from chs_ocp.runs.linearize import run_linearization
+from chs_ocp.runs.mpc import run_mpc
+from chs_ocp.runs.ocp import run_ocp
+from chs_ocp.runs.scenario import RunKind, Scenario
+from chs_ocp.runs.simulate import run_simulation
+from chs_ocp.sim.results import Result
+
+RUN_KINDS: dict[RunKind, Callable[..., Result]] = {
+    RunKind.SIMULATE: run_simulation,
+    RunKind.OCP: run_ocp,
+    RunKind.MPC: run_mpc,
+    RunKind.LINEARIZE: run_linearization,
+}
+"""The function that runs each kind (``simulate`` and ``linearize`` write their own files
+through :func:`run_scenario`; ``ocp`` and ``mpc`` take ``(scenario, out_dir, progress=)``)."""
+
+
+def run_scenario(scenario: Scenario, out_dir: str | os.PathLike, kind: RunKind | None = None,
+                 model: Model | None = None, progress: Callable[..., None] | None = None,
+                 note: Callable[[str], None] | None = None) -> Result:
+    """Run a scenario and write every file of the run into ``out_dir``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    out_dir : str or os.PathLike
+        Output directory (created if needed).
+    kind : RunKind, optional
+        What to run (default: the scenario's ``run``).
+    model : Model, optional
+        The scenario's model if already loaded.
+    progress : callable, optional
+        Progress callback of the run (``progress(step, t, t_final)`` for simulations).
+    note : callable, optional
+        ``note(text)`` is told what is being written.
+
+    Returns
+    -------
+    Result
+        Simulation and OCP runs: ``result.npz``, ``summary.json`` (metrics, with a mine
+        ``min_clearance_m`` and ``metadata.mine.pillars``, with a path the lateral offsets),
+        the PNG figures (pillars under the top view) and ``animation.gif``. Linearization: see
+        :func:`run_linearization`.
+
+    Raises
+    ------
+    ScenarioError
+        Missing tables for the kind of run, a placement that does not fit the model.
+    """
+    kind = scenario.run if kind is None else RunKind(kind)
+    if kind is RunKind.LINEARIZE:
+        return run_linearization(scenario, out_dir, model)
+    if kind in (RunKind.OCP, RunKind.MPC):
+        result = RUN_KINDS[kind](scenario, out_dir, progress=progress)
+        model = scenario.load_model() if model is None else model
+        result.metadata.setdefault("scenario", scenario.to_dict())
+        result.metadata.setdefault("model_options", model_options(model))
+        add_mine_and_path(result, model, scenario)
+    else:
+        model = scenario.load_model() if model is None else model
+        result = run_simulation(scenario, model, progress)
+    write_outputs(result, model, out_dir, background=background(scenario), note=note)
+    return result

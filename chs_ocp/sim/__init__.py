@@ -1,0 +1,1 @@
+"""Simulation: CasADi integrators and result objects."""

@@ -1,0 +1,1 @@
+"""Figures: time plots, top view of the train in the mine, animation."""
