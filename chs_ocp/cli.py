@@ -29,17 +29,18 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
 import tomllib
+import warnings
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
 from chs_ocp.config.errors import InputFileError
-from chs_ocp.config.model_file import params_from_dict
+from chs_ocp.config.model_file import SchemaNotice, params_from_dict
 from chs_ocp.physics.model import Model, ModelOptions
 from chs_ocp.runs.dispatch import run_scenario
 from chs_ocp.runs.scenario import RunKind, load_scenario
@@ -150,7 +151,7 @@ def _run(args: argparse.Namespace) -> int:
     if kind is RunKind.LINEARIZE and scenario.linearize is None:
         raise scenario.error("linearize", "missing table (needed to linearize)")
     model = scenario.load_model()
-    out = Path(args.out) if args.out is not None else RESULTS_DIR / scenario.name
+    out = _output_directory(args.out, scenario.name)
     _note(args, f"{_DOING[kind]} {scenario.name} ({model.params.name}) -> {out}")
     progress: Any = None
     if not args.quiet:
@@ -188,7 +189,7 @@ def _show(args: argparse.Namespace) -> int:
     directory = Path(args.dir)
     try:
         result = load_result(directory)
-    except (FileNotFoundError, ValueError, KeyError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as exc:
         raise UsageError(f"{directory}: not a readable chs-ocp result ({exc})") from exc
     print(summary_table(result, directory))
     if result.kind == "linearization":
@@ -305,6 +306,24 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _output_directory(option: str | None, name: str) -> Path:
+    """The run's output directory, checked before anything runs: ``--out`` must name a
+    directory (existing or not), not a file and not the empty string."""
+    if option is None:
+        return RESULTS_DIR / name
+    if not option.strip():
+        raise UsageError("--out: empty directory name")
+    out = Path(option)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} exists and is not a directory")
+    return out
+
+
+def _one_line_notice(message, category, filename, lineno, file=None, line=None) -> None:
+    """Show a warning of a command-line run as one line on stderr, without the source line."""
+    print(f"chs-ocp: {category.__name__}: {message}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (see the module docstring).
 
@@ -324,7 +343,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # argparse has printed its usage message
         return EXIT_OK if exc.code == 0 else EXIT_BAD_INPUT
     try:
-        return _show(args) if args.command == "show" else _run(args)
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", SchemaNotice)
+            warnings.showwarning = _one_line_notice
+            return _show(args) if args.command == "show" else _run(args)
     except (UsageError, InputFileError) as exc:
         print(f"chs-ocp: error: {exc}", file=sys.stderr)
     except OSError as exc:

@@ -468,3 +468,81 @@ def test_input_file_errors_share_one_base_and_message_format():
     assert issubclass(ScenarioError, InputFileError)
     assert str(InputFileError("f.toml", "", "invalid TOML")) == "f.toml: invalid TOML"
 
+
+
+PUBLISHED_SCHEMA = """
+name = "three-MBC CHS on coal-dust floor"
+n_mbc = 3
+tail = false
+
+[terrain]
+cohesion = 1000.0
+friction_angle_deg = 30.0
+shear_modulus = 0.025
+mu_x = 0.06
+mu_y = 0.5
+
+[mbc]
+mass = 20000.0
+yaw_inertia = 110000.0
+track_length = 3.0
+track_width = 0.45
+tread = 2.2
+cg_offset_x = 0.0
+cg_offset_y = 0.0
+rear_pin_offset = 3.2
+body_length = 7.6
+body_width = 2.8
+
+[pig]
+mass = 5000.0
+yaw_inertia = 62000.0
+length = 12.2
+width = 1.2
+
+[dolly]
+mass = 500.0
+yaw_inertia = 100.0
+travel_min = 0.5
+travel_max = 3.5
+friction = 0.1
+end_zone_width = 0.3
+end_zone_friction = 2.0
+
+[smoothing]
+velocity = 0.01
+force = 100.0
+"""
+"""The model file of DESIGN.md's published schema, verbatim (without its comments)."""
+
+
+def test_published_schema_file_loads_with_the_added_keys_defaults(tmp_path):
+    """A file written to the published schema (no smoothing.dolly_velocity, added later)
+    loads with the documented default and one notice naming the file and the key."""
+    from chs_ocp.config.model_file import ADDED_KEYS, SchemaNotice
+
+    path = tmp_path / "published.toml"
+    path.write_text(PUBLISHED_SCHEMA)
+    with pytest.warns(SchemaNotice) as notices:
+        params = load_params(path)
+    assert params.smoothing.dolly_velocity == ADDED_KEYS["smoothing.dolly_velocity"] == 1e-4
+    assert len(notices) == 1
+    message = str(notices[0].message)
+    assert str(path) in message and "smoothing.dolly_velocity" in message
+    assert "\n" not in message
+
+
+def test_added_key_notice_is_one_line_on_the_command_line(tmp_path, capsys):
+    """``chs-ocp simulate`` of a scenario whose model file is of the published schema runs,
+    and the notice is one line on stderr."""
+    from chs_ocp.cli import EXIT_OK, main
+
+    (tmp_path / "published.toml").write_text(PUBLISHED_SCHEMA)
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('name = "s"\nmodel = "published.toml"\nrun = "simulate"\n'
+                        '[simulate]\nt_final = 0.2\n[[controls]]\nt = 0.0\n'
+                        'VtR = [0.1, 0.1, 0.1]\nVtL = [0.1, 0.1, 0.1]\n')
+    assert main(["simulate", str(scenario), "--out", str(tmp_path / "out"), "--quiet"]) == EXIT_OK
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if "SchemaNotice" in line]
+    assert len(lines) == 1 and "smoothing.dolly_velocity" in lines[0]

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-__all__ = ["InputFileError"]
+import os
+import tomllib
+from typing import Any
+
+__all__ = ["InputFileError", "read_toml"]
 
 
 class InputFileError(ValueError):
@@ -30,3 +34,26 @@ class InputFileError(ValueError):
         self.detail = detail
         where = f"{source}: key '{key}'" if key else source
         super().__init__(f"{where}: {detail}")
+
+
+def read_toml(path: str | os.PathLike, error: type[InputFileError] = InputFileError
+              ) -> dict[str, Any]:
+    """Parse a TOML file; undecodable text or bad TOML is an ``error`` naming the file.
+
+    Raises
+    ------
+    OSError
+        If the file cannot be opened (the caller names what it was looking for).
+    InputFileError
+        Of type ``error``: ``"<file>: not UTF-8 text ..."`` or ``"<file>: invalid TOML: ..."``.
+    """
+    source = os.fspath(path)
+    with open(path, "rb") as handle:
+        raw = handle.read()
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise error(source, "", f"not UTF-8 text (TOML files are UTF-8): {exc.reason} at "
+                                f"byte {exc.start}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise error(source, "", f"invalid TOML: {exc}") from exc

@@ -26,12 +26,12 @@ import copy
 import dataclasses
 import math
 import os
-import tomllib
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from chs_ocp.config.errors import InputFileError
+from chs_ocp.config.errors import InputFileError, read_toml
 from chs_ocp.config.params import (
     DollyParams,
     MBCParams,
@@ -44,7 +44,12 @@ from chs_ocp.config.params import (
     _is_number,
 )
 
-__all__ = ["ModelFileError", "load_params", "params_from_dict"]
+__all__ = ["ADDED_KEYS", "ModelFileError", "SchemaNotice", "load_params", "params_from_dict",
+           "with_overrides"]
+
+
+class SchemaNotice(UserWarning):
+    """A model file lacks a key added after the published schema; its default is used."""
 
 
 class ModelFileError(InputFileError):
@@ -64,6 +69,9 @@ _TABLES: dict[str, tuple[str, ...]] = {
     "dolly": tuple(f.name for f in dataclasses.fields(DollyParams)),
     "smoothing": tuple(f.name for f in dataclasses.fields(SmoothingParams)),
 }
+#: Keys added after the published schema (DESIGN.md), with their documented defaults: a file
+#: written to the published schema loads, with a one-line notice (:class:`SchemaNotice`).
+ADDED_KEYS: dict[str, float] = {"smoothing.dolly_velocity": 1e-4}
 _TOP_SCALARS = ("name", "n_mbc", "tail")
 _REQUIRED = (*_TOP_SCALARS, *_TABLES)
 _OPTIONAL = ("mbc_overrides",)
@@ -98,6 +106,9 @@ class _Loader:
                         stage: str) -> None:
         """Apply ``overrides`` to ``data``; ``stage`` 'table' does only 'terrain' itself."""
         label = f"{self.source} (override)"
+        if not isinstance(overrides, Mapping):
+            raise ModelFileError(label, "", "overrides must be a mapping of dotted keys to "
+                                            f"values, got {type(overrides).__name__}")
         for key, value in overrides.items():
             if not isinstance(key, str):
                 raise ModelFileError(label, str(key), "override keys must be strings")
@@ -128,13 +139,10 @@ class _Loader:
         path = Path(ref) if Path(ref).is_absolute() else self.base_dir / ref
         label = os.fspath(path)
         try:
-            with open(path, "rb") as fh:
-                preset = tomllib.load(fh)
+            preset = read_toml(path, ModelFileError)
         except OSError as exc:
             raise self.error("terrain", f"cannot read terrain preset '{label}': "
                                         f"{exc.strerror or exc}") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ModelFileError(label, "", f"invalid TOML: {exc}") from exc
         unknown = sorted(set(preset) - {"terrain"})
         if unknown:
             raise ModelFileError(label, unknown[0],
@@ -198,8 +206,15 @@ class _Loader:
                 raise self.error(f"{prefix}.{key}", "unknown key")
         if required:
             for key in keys:
-                if key not in table:
-                    raise self.error(f"{prefix}.{key}", "missing required key")
+                dotted = f"{prefix}.{key}"
+                if key in table:
+                    continue
+                if dotted not in ADDED_KEYS:
+                    raise self.error(dotted, "missing required key")
+                table[key] = ADDED_KEYS[dotted]
+                warnings.warn(f"{self.where(dotted)}: key '{dotted}' is not set (added after "
+                              f"the published schema): using its default {ADDED_KEYS[dotted]} "
+                              f"{_UNITS[dotted]}", SchemaNotice, stacklevel=2)
         for key, value in table.items():
             if not _is_number(value):
                 unit = _UNITS[f"{unit_table or prefix}.{key}"]
@@ -332,11 +347,7 @@ def load_params(path: str | os.PathLike[str],
     (3, 0.6)
     """
     source = os.fspath(path)
-    with open(source, "rb") as fh:
-        try:
-            data = tomllib.load(fh)
-        except tomllib.TOMLDecodeError as exc:
-            raise ModelFileError(source, "", f"invalid TOML: {exc}") from exc
+    data = read_toml(source, ModelFileError)
     return _params_from_dict(data, source, Path(source).parent, overrides)
 
 

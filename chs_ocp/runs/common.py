@@ -33,6 +33,8 @@ __all__ = [
     "mine_metadata",
     "model_options",
     "path_metrics",
+    "previous_result_files",
+    "remove_stale",
     "simulation_metrics",
     "write_outputs",
 ]
@@ -210,6 +212,37 @@ def write_outputs(result: Result, model: Model, out_dir: str | os.PathLike,
         note("writing animation")
     animate_result(result, model, out / ANIMATION_FILE, background=background)
     return out
+
+
+PREVIOUS_RESULT_FILES = ("result.npz", "summary.json", "*.png", "animation.gif",
+                         "linear_*.mat", "linear_*.json")
+"""What a run writes into its directory (besides the inputs, rewritten every run)."""
+
+
+def previous_result_files(out_dir: str | os.PathLike) -> dict[Path, int]:
+    """The files of an older run in ``out_dir`` with their modification times [ns]: only a
+    directory holding a ``summary.json`` is a result directory, and only files of the names a
+    run writes count (:data:`PREVIOUS_RESULT_FILES`)."""
+    out = Path(out_dir)
+    if not (out / "summary.json").is_file():
+        return {}
+    return {f: f.stat().st_mtime_ns for pattern in PREVIOUS_RESULT_FILES
+            for f in out.glob(pattern) if f.is_file()}
+
+
+def remove_stale(previous: dict[Path, int]) -> list[Path]:
+    """Remove the files of :func:`previous_result_files` that the new run did not rewrite, so
+    that no figure of an older run is left beside the new summary.
+
+    Returns
+    -------
+    list of Path
+        The files removed.
+    """
+    stale = [f for f, mtime in previous.items() if f.is_file() and f.stat().st_mtime_ns == mtime]
+    for file in stale:
+        file.unlink()
+    return stale
 
 
 def model_options(model: Model) -> dict[str, Any]:

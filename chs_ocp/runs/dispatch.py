@@ -9,15 +9,25 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from pathlib import Path
 
+from chs_ocp.config.errors import InputFileError
 from chs_ocp.physics.model import Model
-from chs_ocp.runs.common import add_mine_and_path, background, model_options, write_outputs
+from chs_ocp.runs.common import (
+    add_mine_and_path,
+    background,
+    model_options,
+    previous_result_files,
+    remove_stale,
+    write_outputs,
+)
+from chs_ocp.runs.inputs import MODEL_FILE, SCENARIO_FILE, write_inputs
 from chs_ocp.runs.linearize import run_linearization
 from chs_ocp.runs.mpc import run_mpc
 from chs_ocp.runs.ocp import run_ocp
 from chs_ocp.runs.scenario import RunKind, Scenario
 from chs_ocp.runs.simulate import run_simulation
-from chs_ocp.sim.results import Result
+from chs_ocp.sim.results import Result, atomic_write_bytes
 
 RUN_KINDS: dict[RunKind, Callable[..., Result]] = {
     RunKind.SIMULATE: run_simulation,
@@ -63,10 +73,36 @@ def run_scenario(scenario: Scenario, out_dir: str | os.PathLike, kind: RunKind |
         Missing tables for the kind of run, a placement that does not fit the model.
     """
     kind = scenario.run if kind is None else RunKind(kind)
+    out = Path(out_dir)
+    created = not out.exists()
+    previous = previous_result_files(out)
+    out.mkdir(parents=True, exist_ok=True)
+    older_inputs = {f: f.read_bytes() for f in (out / SCENARIO_FILE, out / MODEL_FILE)
+                    if f.is_file()}
+    inputs = write_inputs(scenario, out, kind)  # first: an interrupted run keeps them too
+    try:
+        result = _run_kind(scenario, out, kind, model, progress, note)
+    except InputFileError:  # bad input found by the run: leave the directory as it was
+        for file in inputs:
+            if file in older_inputs:
+                atomic_write_bytes(file, older_inputs[file])
+            else:
+                file.unlink(missing_ok=True)
+        if created and not any(out.iterdir()):
+            out.rmdir()
+        raise
+    remove_stale(previous)
+    return result
+
+
+def _run_kind(scenario: Scenario, out: Path, kind: RunKind, model: Model | None,
+              progress: Callable[..., None] | None,
+              note: Callable[[str], None] | None) -> Result:
+    """Run one kind and write its files (see :func:`run_scenario`)."""
     if kind is RunKind.LINEARIZE:
-        return run_linearization(scenario, out_dir, model)
+        return run_linearization(scenario, out, model)
     if kind in (RunKind.OCP, RunKind.MPC):
-        result = RUN_KINDS[kind](scenario, out_dir, progress=progress)
+        result = RUN_KINDS[kind](scenario, out, progress=progress)
         model = scenario.load_model() if model is None else model
         result.metadata.setdefault("scenario", scenario.to_dict())
         result.metadata.setdefault("model_options", model_options(model))
@@ -74,5 +110,5 @@ def run_scenario(scenario: Scenario, out_dir: str | os.PathLike, kind: RunKind |
     else:
         model = scenario.load_model() if model is None else model
         result = run_simulation(scenario, model, progress)
-    write_outputs(result, model, out_dir, background=background(scenario), note=note)
+    write_outputs(result, model, out, background=background(scenario), note=note)
     return result

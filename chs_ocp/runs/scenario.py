@@ -12,6 +12,10 @@ what to run. Schema (SI units, angles in degrees with a ``_deg`` suffix)::
     [model_overrides]                     # optional; dotted model keys, as load_model's
     "terrain.mu_y" = 0.6                  # overrides (a nested table is flattened to them)
 
+    [plant_overrides]                     # optional; the same, for the simulated plant only
+    "terrain.mu_y" = 0.35                 # (as --set model.terrain.mu_y=0.35): a controller
+                                          # keeps the model file's values
+
     [initial]                             # optional; every key optional
     x = 0.0                               # centre of MBC 1 [m]           (default 0)
     y = 0.0                               #                               (default 0)
@@ -66,7 +70,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -75,7 +78,7 @@ from typing import Any
 
 import numpy as np
 
-from chs_ocp.config.errors import InputFileError
+from chs_ocp.config.errors import InputFileError, read_toml
 from chs_ocp.mine.layout import MineError, MineLayout, layout_from_dict, path_entry_to_crosscut
 from chs_ocp.mine.path import Path as MinePath
 from chs_ocp.mine.path import Straight, Turn, place_train
@@ -389,8 +392,8 @@ class Scenario:
 # loading and validation
 # --------------------------------------------------------------------------------------------
 
-_TOP_KEYS = ("name", "description", "model", "run", "model_overrides", "initial", "simulate",
-             "controls", "mine", "path", "linearize", "ocp", "mpc")
+_TOP_KEYS = ("name", "description", "model", "run", "model_overrides", "plant_overrides",
+             "initial", "simulate", "controls", "mine", "path", "linearize", "ocp", "mpc")
 _INITIAL_KEYS = ("x", "y", "theta_deg", "speed", "e_d", "s_head")
 _PATH_ENTRY_KEYS = ("entry", "crosscut", "side", "approach", "exit", "radius",
                     "transition_length")
@@ -551,11 +554,7 @@ def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = N
     """
     file = Path(path)
     source = os.fspath(path)
-    with open(file, "rb") as handle:
-        try:
-            data = tomllib.load(handle)
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(source, "", f"invalid TOML: {exc}") from exc
+    data = read_toml(file, ScenarioError)
     sets = dict(sets or {})
     scenario_sets = {k: v for k, v in sets.items() if not k.startswith(MODEL_PREFIX)}
     model_sets = {k[len(MODEL_PREFIX):]: v for k, v in sets.items() if k.startswith(MODEL_PREFIX)}
@@ -576,7 +575,9 @@ def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = N
     run = reader.value(top, "", "run", reader.choice, enum=RunKind)
     file_overrides = flatten_table(reader.value(top, "", "model_overrides", reader.table,
                                            default={}))
-    overrides = {**file_overrides, **model_sets}
+    plant_overrides = flatten_table(reader.value(top, "", "plant_overrides", reader.table,
+                                            default={}))
+    overrides = {**file_overrides, **plant_overrides, **model_sets}
 
     mine = None
     if "mine" in top:

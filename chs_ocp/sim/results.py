@@ -214,6 +214,9 @@ def load_result(directory: str | os.PathLike) -> Result:
         if not required.is_file():
             raise FileNotFoundError(f"{required} not found: not a saved chs-ocp result")
     summary = json.loads(summary_path.read_text(encoding="utf-8"))
+    if not isinstance(summary, dict):
+        raise ValueError(f"{summary_path}: not a chs-ocp summary (a JSON "
+                         f"{type(summary).__name__}, not an object)")
     if summary.get("format") != FORMAT or summary.get("format_version") != FORMAT_VERSION:
         raise ValueError(
             f"{summary_path}: unsupported format {summary.get('format')!r} version "
