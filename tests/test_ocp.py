@@ -132,6 +132,13 @@ def test_straight_run_matches_the_minimum_time_with_slip(straight_runs):
     assert with_slip - 1e-4 < arrivals[1] < arrivals[0]
     extrapolated = (4 * arrivals[1] - arrivals[0]) / 3  # error O(h^2)
     assert extrapolated == pytest.approx(with_slip, abs=0.004)
+    # the optimum ends when it arrives (no interval idles waiting for v_x = 0 exactly, which
+    # the smoothed resistance reaches only asymptotically: 22.56 s before the terminal v_x
+    # row was dropped); one interval of 0.5 s is the resolution of "when it arrives"
+    for n in (44, 88):
+        final = straight_runs[n].metrics["final_time_s"]
+        assert arrivals[(44, 88).index(n)] <= final + 1e-9
+        assert final - with_slip < 22.04 / n
     res = straight_runs[88]
     assert np.max(np.abs(res.u)) <= LIMITS.speed + 1e-6
     for name in MBC.input_names:

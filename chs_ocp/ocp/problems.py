@@ -48,16 +48,18 @@ def straight_run_problem(model: Model, distance: float, limits: TrackLimits) -> 
     -------
     OCP
         Free final time; terminal: MBC 1 at ``distance`` on the line of travel, heading
-        unchanged, every MBC at zero forward speed, track speeds 0. (Pinning the lateral
-        position and heading matters: left free, the optimizer wanders into the stiff,
-        smoothed-Coulomb lateral dynamics near zero yaw rate and converges poorly; so does
-        a terminal ``v_y = omega = 0``.)
+        unchanged, track speeds 0. (Pinning the lateral position and heading matters: left
+        free, the optimizer wanders into the stiff, smoothed-Coulomb lateral dynamics near
+        zero yaw rate and converges poorly; so does a terminal ``v_y = omega = 0``.) The
+        forward speeds are not constrained to zero: with the tracks stopped the smoothed
+        resistance brings an MBC to rest only asymptotically, so ``v_x = 0`` exactly would
+        cost the optimum its last interval (22.56 s instead of 22.04 s for the shipped
+        scenario); the stopped tracks leave a creep below 1e-4 m/s.
     """
     x, u = _symbols(model)
     x0 = model.initial_state()
     pose = [x[0] - x0[0] - distance, x[1] - x0[1], x[2] - x0[2]]
-    rest = [x[6 * j + 3] for j in range(model.n_mbc)]
-    g = ca.Function("arrive_at_rest", [x, u], [ca.vertcat(*pose, *rest, u)])
+    g = ca.Function("arrive_at_rest", [x, u], [ca.vertcat(*pose, u)])
     return OCP(model=model, x0=x0, u0=np.zeros(model.nu), limits=limits,
                terminal=(Constraint("arrive at rest", g, 0.0, 0.0),),
                time_bounds=(distance / limits.speed, 4.0 * distance / limits.speed))
