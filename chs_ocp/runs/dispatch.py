@@ -23,8 +23,8 @@ from chs_ocp.runs.common import (
 )
 from chs_ocp.runs.inputs import MODEL_FILE, SCENARIO_FILE, write_inputs
 from chs_ocp.runs.linearize import run_linearization
-from chs_ocp.runs.mpc import run_mpc
-from chs_ocp.runs.ocp import run_ocp
+from chs_ocp.runs.mpc import mpc_spec, run_mpc
+from chs_ocp.runs.ocp import ocp_spec, run_ocp
 from chs_ocp.runs.scenario import RunKind, Scenario
 from chs_ocp.runs.simulate import run_simulation
 from chs_ocp.sim.results import Result, atomic_write_bytes
@@ -73,6 +73,7 @@ def run_scenario(scenario: Scenario, out_dir: str | os.PathLike, kind: RunKind |
         Missing tables for the kind of run, a placement that does not fit the model.
     """
     kind = scenario.run if kind is None else RunKind(kind)
+    validate_tables(scenario)
     out = Path(out_dir)
     created = not out.exists()
     previous = previous_result_files(out)
@@ -93,6 +94,21 @@ def run_scenario(scenario: Scenario, out_dir: str | os.PathLike, kind: RunKind |
         raise
     remove_stale(previous)
     return result
+
+
+def validate_tables(scenario: Scenario) -> None:
+    """Validate every option table the scenario has, whichever kind runs: a bad ``[ocp]`` or
+    ``[mpc]`` value (``--set mpc.t_final=-5`` in a simulate run) is bad input, not ignored.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key.
+    """
+    if scenario.ocp is not None:
+        ocp_spec(scenario)
+    if scenario.mpc is not None:
+        mpc_spec(scenario)
 
 
 def _run_kind(scenario: Scenario, out: Path, kind: RunKind, model: Model | None,

@@ -140,7 +140,8 @@ def _construct(scenario: Scenario, cls: type, prefix: str, values: dict[str, Any
 
 
 def mpc_spec(scenario: Scenario) -> MpcSpec:
-    """Validate the scenario's ``[mpc]`` table.
+    """Validate the scenario's ``[mpc]`` table (its own keys first, then what it needs of
+    the rest of the scenario).
 
     Raises
     ------
@@ -151,11 +152,6 @@ def mpc_spec(scenario: Scenario) -> MpcSpec:
     raw = scenario.mpc
     if raw is None:
         raise scenario.error("mpc", "run = 'mpc' needs an [mpc] table")
-    for key, why in (("mine", "a [mine] table"), ("path", "a [path] table")):
-        if getattr(scenario, key) is None:
-            raise scenario.error(key, f"the NMPC needs {why}")
-    if scenario.initial.s_head is None:
-        raise scenario.error("initial.s_head", "the NMPC needs the train laid along the path")
     table = dict(raw)
     subtables = {name: _construct(scenario, cls, f"mpc.{name}",
                                   _build(scenario, cls, f"mpc.{name}", table.pop(name, {})))
@@ -170,6 +166,11 @@ def mpc_spec(scenario: Scenario) -> MpcSpec:
     options = _construct(scenario, MPCOptions, "mpc",
                          {**_build(scenario, MPCOptions, "mpc", table),
                           "weights": subtables["weights"]})
+    for key, why in (("mine", "a [mine] table"), ("path", "a [path] table")):
+        if getattr(scenario, key) is None:
+            raise scenario.error(key, f"the NMPC needs {why}")
+    if scenario.initial.s_head is None:
+        raise scenario.error("initial.s_head", "the NMPC needs the train laid along the path")
     return MpcSpec(options, subtables["noise"], **run)
 
 
