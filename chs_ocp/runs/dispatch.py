@@ -2,7 +2,7 @@
 
 ``RUN_KINDS`` maps a scenario's ``run`` to the function of its run module; each run module
 imports only downwards (:mod:`chs_ocp.runs.common` and the layers below), so adding a run
-kind is a new module and a row here.
+kind is a new module and a row here (see :data:`RUN_KINDS`).
 """
 
 from __future__ import annotations
@@ -30,13 +30,12 @@ from chs_ocp.runs.simulate import run_simulation
 from chs_ocp.sim.results import Result, atomic_write_bytes
 
 RUN_KINDS: dict[RunKind, Callable[..., Result]] = {
-    RunKind.SIMULATE: run_simulation,
     RunKind.OCP: run_ocp,
     RunKind.MPC: run_mpc,
-    RunKind.LINEARIZE: run_linearization,
 }
-"""The function that runs each kind (``simulate`` and ``linearize`` write their own files
-through :func:`run_scenario`; ``ocp`` and ``mpc`` take ``(scenario, out_dir, progress=)``)."""
+"""Run kinds whose module runs them as ``run_<kind>(scenario, out_dir, progress=)``; their
+results get the train's figures and animation here. ``simulate`` (the train's figures too)
+and ``linearize`` (its own linear-model files) are run by :func:`_run_kind` directly."""
 
 
 def run_scenario(scenario: Scenario, out_dir: str | os.PathLike, kind: RunKind | None = None,
@@ -117,7 +116,7 @@ def _run_kind(scenario: Scenario, out: Path, kind: RunKind, model: Model | None,
     """Run one kind and write its files (see :func:`run_scenario`)."""
     if kind is RunKind.LINEARIZE:
         return run_linearization(scenario, out, model)
-    if kind in (RunKind.OCP, RunKind.MPC):
+    if kind in RUN_KINDS:
         result = RUN_KINDS[kind](scenario, out, progress=progress)
         model = scenario.load_model() if model is None else model
         result.metadata.setdefault("scenario", scenario.to_dict())
