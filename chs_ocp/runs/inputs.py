@@ -91,7 +91,7 @@ def write_inputs(scenario: Scenario, out_dir: str | os.PathLike,
     scenario_table, model_table = effective_inputs(scenario, kind)
     out = Path(out_dir)
     sets = " ".join(f"--set {k}={v!r}" for k, v in scenario.sets.items())
-    header = (f"# Effective inputs of a chs-ocp run of {scenario.source} {sets}\n"
+    header = (f"# Effective inputs of a chs-ocp run of {scenario.source} {sets}".rstrip() + "\n"
               "# `chs-ocp run` this file to repeat the run.\n")
     files = (
         atomic_write_bytes(out / SCENARIO_FILE,
