@@ -577,7 +577,8 @@ class ReferenceChain:
         return mbcs + [b for lk in links for b in (lk.pig, lk.dolly)]
 
     def accelerations(self, x, u) -> np.ndarray:
-        """``qdd`` of every body of the (unique) solution, for the momentum balances."""
+        """``qdd`` of every body with ``|N| = N`` taken for every dolly: the solution of a
+        frictionless chain (where the pattern does not matter), for the momentum balances."""
         x, u = np.asarray(x, float), np.asarray(u, float)
         mbcs, links = self.configure(x)
         ground = self.track_forces(x, u, links)
