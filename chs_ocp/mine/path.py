@@ -1,22 +1,13 @@
 """Paths through the mine: straight segments and curvature-continuous turns, in arc length.
 
-A path is a chain of :class:`Straight` and :class:`Turn` segments from a start pose. A turn is
-clothoid - circular arc - clothoid: the curvature ramps linearly from 0 to ``+-1/radius`` over
-``transition_length``, stays there, and ramps back, so the curvature is continuous (its
-derivative jumps at the ramp ends, as on a road or rail transition curve)::
-
-    curvature
-      1/R |        ______________
-          |       /              \\
-        0 |______/                \\________
-           straight  clothoid  arc  clothoid  straight        -> arc length s
+A path is a chain of :class:`Straight` and :class:`Turn` segments from a start pose
+(:mod:`chs_ocp.mine.segments`: straights and clothoid - arc - clothoid turns, curvature
+continuous). :func:`place_train` lays a train along a path.
 
 Decisions of this module:
 
-- Within a piece the heading is a polynomial of the arc length (quadratic on a clothoid); the
-  position is its integral, evaluated by 24-node Gauss-Legendre quadrature from the start of the
-  piece (exact to round-off for the pieces allowed here), so :meth:`Path.point` is the exact
-  geometry.
+- The geometry of :meth:`Path.point` is exact: every piece of a segment is integrated by
+  Gauss-Legendre quadrature from its start (:func:`chs_ocp.mine.segments.advance`).
 - Outside ``[0, length]`` the path continues as straight lines along its end headings, so a
   train laid out behind its start, or an optimizer's progress variable slightly beyond the end,
   stays well defined.
@@ -33,7 +24,6 @@ from __future__ import annotations
 
 import functools
 import math
-import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -42,6 +32,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import brentq
 
+from chs_ocp.mine.segments import Segment, Straight, Turn, advance, positive
 from chs_ocp.physics.model import Model
 
 __all__ = [
@@ -49,94 +40,13 @@ __all__ = [
     "Path",
     "PathFunctions",
     "Projection",
+    "Segment",
     "Straight",
     "Turn",
     "place_train",
 ]
 
-_NODES, _WEIGHTS = np.polynomial.legendre.leggauss(24)
-_NODES, _WEIGHTS = 0.5 * (_NODES + 1.0), 0.5 * _WEIGHTS  # on [0, 1]
 _CHUNK = 256  # points per block of the global nearest-point search
-
-
-def _positive(owner: str, name: str, value: object, unit: str) -> float:
-    """``value`` as a finite float > 0, else a ``ValueError`` naming ``owner.name``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (
-            math.isfinite(value) and value > 0.0):
-        raise ValueError(f"{owner}.{name}: must be a finite number > 0 [{unit}], got {value!r}")
-    return float(value)
-
-
-@dataclass(frozen=True)
-class Straight:
-    """A straight segment.
-
-    Attributes
-    ----------
-    length : float
-        Arc length [m], > 0.
-    """
-
-    length: float
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "length", _positive("Straight", "length", self.length, "m"))
-
-    def pieces(self) -> list[tuple[float, float, float]]:
-        """``[(length [m], initial curvature [1/m], curvature rate [1/m^2])]``."""
-        return [(self.length, 0.0, 0.0)]
-
-
-@dataclass(frozen=True)
-class Turn:
-    """A clothoid - arc - clothoid turn (curvature-continuous).
-
-    Each clothoid turns by ``transition_length / (2 radius)``, so the arc is
-    ``|angle| radius - transition_length`` long and the whole turn
-    ``|angle| radius + transition_length``; the arc's centre is shifted away from the straights
-    by about ``transition_length^2 / (24 radius)`` compared with a plain arc.
-
-    Attributes
-    ----------
-    angle_deg : float
-        Heading change [deg], positive to the left (counter-clockwise), ``0 < |angle| < 360``.
-    radius : float
-        Radius of the circular arc [m], > 0.
-    transition_length : float
-        Length of each clothoid [m], ``0 < transition_length <= |angle| radius`` (equality:
-        no arc, the clothoids meet at the peak curvature).
-    """
-
-    angle_deg: float
-    radius: float
-    transition_length: float
-
-    def __post_init__(self) -> None:
-        angle = self.angle_deg
-        if isinstance(angle, bool) or not isinstance(angle, numbers.Real) or not (
-                0.0 < abs(angle) < 360.0):
-            raise ValueError(f"Turn.angle_deg: must be a number with 0 < |angle| < 360 [deg], "
-                             f"got {angle!r}")
-        object.__setattr__(self, "angle_deg", float(angle))
-        object.__setattr__(self, "radius", _positive("Turn", "radius", self.radius, "m"))
-        length = _positive("Turn", "transition_length", self.transition_length, "m")
-        object.__setattr__(self, "transition_length", length)
-        if length > abs(math.radians(angle)) * self.radius * (1.0 + 1e-12):
-            raise ValueError(
-                f"Turn.transition_length: must be <= |angle| radius = "
-                f"{abs(math.radians(angle)) * self.radius:g} m (the two clothoids turn by "
-                f"transition_length / radius), got {length:g} m")
-
-    def pieces(self) -> list[tuple[float, float, float]]:
-        """Clothoid, arc (if any) and clothoid as ``(length, curvature, curvature rate)``."""
-        kappa = math.copysign(1.0 / self.radius, self.angle_deg)
-        ramp = self.transition_length
-        arc = abs(math.radians(self.angle_deg)) * self.radius - ramp
-        middle = [(arc, kappa, 0.0)] if arc > 1e-9 * ramp else []
-        return [(ramp, 0.0, kappa / ramp), *middle, (ramp, kappa, -kappa / ramp)]
-
-
-Segment = Straight | Turn
 
 
 class PathFunctions(NamedTuple):
@@ -192,20 +102,6 @@ class Projection(NamedTuple):
     heading_err: np.ndarray | None
 
 
-def _advance(xy0: np.ndarray, theta0: np.ndarray, kappa0: np.ndarray, rate: np.ndarray,
-             sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pose and curvature at ``sigma`` into pieces starting at ``xy0`` (n, 2), ``theta0`` ...
-
-    All inputs broadcast to the shape of ``sigma`` (n,); returns ``xy`` (n, 2), heading (n,)
-    and curvature (n,), the position by Gauss-Legendre quadrature of the unit tangent.
-    """
-    nodes = sigma[:, None] * _NODES[None, :]
-    heading = theta0[:, None] + kappa0[:, None] * nodes + 0.5 * rate[:, None] * nodes**2
-    xy = xy0 + sigma[:, None] * np.stack([np.cos(heading) @ _WEIGHTS,
-                                          np.sin(heading) @ _WEIGHTS], axis=-1)
-    return (xy, theta0 + kappa0 * sigma + 0.5 * rate * sigma**2, kappa0 + rate * sigma)
-
-
 def _wrap(angle):
     """Angle wrapped to ``(-pi, pi]`` (numpy or CasADi)."""
     lib = np if isinstance(angle, np.ndarray | float) else ca
@@ -244,7 +140,7 @@ class Path:
         segments = tuple(self.segments)
         if not segments or not all(isinstance(g, Straight | Turn) for g in segments):
             raise ValueError("Path.segments: must be a non-empty sequence of Straight or Turn")
-        _positive("Path", "resolution", self.resolution, "m")
+        positive("Path", "resolution", self.resolution, "m")
         if not (math.isfinite(self.extension) and self.extension >= 0.0):
             raise ValueError(f"Path.extension: must be >= 0 [m], got {self.extension!r}")
         object.__setattr__(self, "start", start)
@@ -259,7 +155,7 @@ class Path:
         s0, rows = -self.extension, []
         for length, kappa0, rate in specs:
             rows.append((s0, xy[0], xy[1], heading, kappa0, rate))
-            end, theta, _ = _advance(xy[None, :], np.array([heading]), np.array([kappa0]),
+            end, theta, _ = advance(xy[None, :], np.array([heading]), np.array([kappa0]),
                                      np.array([rate]), np.array([length]))
             s0, xy, heading = s0 + length, end[0], float(theta[0])
         object.__setattr__(self, "_pieces", np.array(rows))
@@ -289,7 +185,7 @@ class Path:
         pieces = self._pieces
         idx = np.clip(np.searchsorted(pieces[:, 0], flat, side="right") - 1, 0, len(pieces) - 1)
         row = pieces[idx]
-        xy, heading, kappa = _advance(row[:, 1:3], row[:, 3], row[:, 4], row[:, 5],
+        xy, heading, kappa = advance(row[:, 1:3], row[:, 3], row[:, 4], row[:, 5],
                                       flat - row[:, 0])
         return tuple(v.reshape(s.shape) for v in (xy[:, 0], xy[:, 1], heading, kappa))
 

@@ -3,14 +3,15 @@
 :class:`NMPC` is a controller with the step protocol ``step(t, x) -> u`` (callable as ``u(t,
 x)``, so it plugs into :func:`chs_ocp.sim.simulate`). Every control period it
 
-1. projects every MBC on the mine path (:class:`chs_ocp.control.pathfollow.PathTracker`) and lays
-out
-   the reference over the horizon: reference points advancing at the scenario speed from each
-   MBC's own progress (stopping at the end of the route), with the feed-forward track speeds
-   of the path curvature (:meth:`chs_ocp.mpc.kinematic_model.KinematicParams.track_speeds`);
-2. shifts the previous plan one period (the warm start; the first plan is the feed-forward
-   rolled out through the kinematics) and, from its predicted body outlines, the separating
-   line between every body and each of its nearest pillars (:func:`separating_planes`);
+1. projects every MBC on the mine path (:class:`chs_ocp.control.pathfollow.PathTracker`) and
+   lays out the reference over the horizon: reference points advancing at the scenario speed
+   from each MBC's own progress (stopping at the end of the route), with the feed-forward
+   track speeds of the path curvature
+   (:meth:`chs_ocp.mpc.kinematic_model.KinematicParams.track_speeds`);
+2. shifts the previous plan one period (the warm start of :mod:`chs_ocp.mpc.agent`; the first
+   plan is the feed-forward rolled out through the kinematics) and, from its predicted body
+   outlines, the separating line between every body and each of its nearest pillars
+   (:func:`separating_planes`);
 3. solves the program of :mod:`chs_ocp.mpc.program` (built once) and applies the first input.
 
 Structures (:class:`MPCOptions` ``structure``):
@@ -44,7 +45,6 @@ import tempfile
 import time
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,6 +52,7 @@ from chs_ocp.control.pathfollow import PathTracker
 from chs_ocp.mine.clearance import obstacles_near
 from chs_ocp.mine.layout import MineLayout
 from chs_ocp.mine.path import Path
+from chs_ocp.mpc.agent import Agent
 from chs_ocp.mpc.kinematic_model import (
     KinematicParams,
     geometry_function,
@@ -69,7 +70,7 @@ from chs_ocp.mpc.options import (
 from chs_ocp.mpc.program import NlpLayout, build_nlp
 from chs_ocp.mpc.separation import obstacle, separating_planes
 from chs_ocp.physics.model import Model
-from chs_ocp.sim.simulate import InterruptWatch
+from chs_ocp.sim.interrupt import InterruptWatch
 
 __all__ = [
     "NMPC",
@@ -79,70 +80,11 @@ __all__ = [
     "separating_planes",
 ]
 
+
 @functools.cache
 def _scratch_directory() -> str:
     """A private directory of this process for the JIT's files (CasADi removes them)."""
     return tempfile.mkdtemp(prefix="chs_ocp_jit_")
-
-
-def _advance(rows: np.ndarray, k: int) -> np.ndarray:
-    """``rows`` advanced by ``k >= 1`` rows (the last row repeated at the end)."""
-    k = min(k, len(rows))
-    return np.concatenate([rows[k:], np.repeat(rows[-1:], k, axis=0)])
-
-
-@dataclass
-class _Agent:
-    """One program, its last good plan and its warm start (centralized: one agent).
-
-    ``age`` counts the periods since the plan was made (0: this period's solve).
-    """
-
-    layout: NlpLayout
-    rollout: object
-    cols_q: np.ndarray
-    cols_u: np.ndarray
-    plan_q: np.ndarray | None = None
-    plan_u: np.ndarray | None = None
-    plan_slack: np.ndarray | None = None
-    lam_x: np.ndarray | None = None
-    lam_g: np.ndarray | None = None
-    age: int = 0
-
-    def forget(self) -> None:
-        self.plan_q = self.plan_u = self.plan_slack = self.lam_x = self.lam_g = None
-        self.age = 0
-
-    def guess(self, q: np.ndarray, u_ff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Its plan advanced to now (poses re-anchored at ``q``, the tail rolled out) or the
-        feed-forward rolled out: poses (K+1, 3F), inputs (K, 2F)."""
-        if self.plan_q is None:
-            u = u_ff
-            poses = np.empty((len(u) + 1, q.size))
-            poses[0], first = q, 1
-        else:
-            shift = self.age + 1
-            u = _advance(self.plan_u, shift)
-            poses = _advance(self.plan_q, shift)
-            poses[0], first = q, max(1, len(poses) - shift)
-        for k in range(first, len(poses)):
-            poses[k] = np.asarray(self.rollout(poses[k - 1], u[k - 1])).ravel()
-        return poses, u
-
-    def warm_start(self, guess_q: np.ndarray, guess_u: np.ndarray) -> dict:
-        """Primal (and, after a fresh plan, dual) warm start of the program."""
-        layout = self.layout
-        slack = (np.zeros(layout.variables.shapes["slack"]) if self.plan_slack is None
-                 else _advance(self.plan_slack, self.age + 1))
-        start = {"x0": layout.variables.pack(q=guess_q, u=guess_u, slack=slack),
-                 "lam_x0": None, "lam_g0": None}
-        if self.lam_x is not None and self.age == 0:  # multipliers one node on
-            lam = self.lam_x.copy()
-            for name in ("q", "u", "slack"):
-                view = layout.variables.view(lam, name)
-                view[...] = _advance(view, 1)
-            start.update(lam_x0=lam, lam_g0=self.lam_g[layout.g_shift])
-        return start
 
 
 class NMPC:
@@ -220,7 +162,7 @@ class NMPC:
         plugin, solver_opts = solver_options(opts)
         compiled = compile_options(opts.compile)
         self._agents = [
-            _Agent(self._build(free, plugin, solver_opts, compiled, dolly_margin),
+            Agent(self._build(free, plugin, solver_opts, compiled, dolly_margin),
                    kinematic_step(kin.subset(free), opts.period),
                    np.concatenate([np.arange(3 * i, 3 * i + 3) for i in free]),
                    np.concatenate([np.arange(2 * i, 2 * i + 2) for i in free]))
@@ -309,7 +251,7 @@ class NMPC:
         planes, _ = separating_planes(corners, self.obstacles, opts.n_planes)
         return ref, u_ff, guess_q, guess_u, planes
 
-    def _solve(self, agent: _Agent, prepared) -> tuple[bool, str, dict | None, int]:
+    def _solve(self, agent: Agent, prepared) -> tuple[bool, str, dict | None, int]:
         """Solve one agent's program: (accepted, status, solution, iterations)."""
         ref, u_ff, guess_q, guess_u, planes = prepared
         layout, cols_q, cols_u = agent.layout, agent.cols_q, agent.cols_u
@@ -383,7 +325,7 @@ class NMPC:
             time.perf_counter() - step_start))
         return u
 
-    def _fallback(self, agent: _Agent) -> tuple[np.ndarray, str]:
+    def _fallback(self, agent: Agent) -> tuple[np.ndarray, str]:
         """The agent's next input of its last good plan, else a ramp of its tracks to rest."""
         agent.lam_x = agent.lam_g = None
         if agent.plan_u is not None:

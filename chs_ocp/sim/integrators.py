@@ -1,0 +1,243 @@
+"""The integration methods of the simulator: CasADi integrators over one output interval.
+
+:func:`build_integrator` integrates one interval in the normalised time ``s in [0, 1]`` with
+the interval length ``h`` as parameter, ``dx/ds = h f(x, u)``, so that the same integrator
+Function serves every interval, including a shorter last one.
+
+Methods (:class:`Method`):
+
+``"cvodes"`` (default)
+    SUNDIALS CVODES, adaptive variable-order BDF with Newton iterations: stiff-capable and
+    accurate to ``reltol``/``abstol``. The default choice.
+``"idas"``
+    SUNDIALS IDAS, adaptive BDF for the same ODE (an independent check of CVODES).
+``"rk4"``
+    Classical fixed-step Runge-Kutta of order 4 (CasADi plugin ``rk``), ``substeps`` steps per
+    interval. Cheap and deterministic; only for non-stiff models or small steps. By default
+    (``SimOptions.substeps`` None) the step is chosen from the stiffness at the start: the
+    spectral radius ``rho`` of the Jacobian ``df/dx`` at ``(x0, u(0))`` gives
+    ``h = min(2 / rho, 2.5 ms)`` (RK4 is stable on the negative real axis up to
+    ``h |lambda| = 2.79``; at ``2 / rho`` the stiffest mode is also damped accurately). A train
+    near rest with the dolly scale ``dolly_velocity = 1e-4 m/s`` has a dolly stick mode near
+    ``-4e3 1/s``, hence steps of about 0.5 ms; a model that becomes stiffer later in the run
+    needs ``substeps`` set explicitly, or cvodes.
+``"collocation"``
+    Fixed-step implicit Radau IIA collocation of degree 3 (order 5, L-stable; CasADi plugin
+    ``collocation``), ``substeps`` steps per interval. Suited to the stiff smoothed friction
+    at a fixed cost per step.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from enum import StrEnum
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from chs_ocp.config.declare import declared, integer, quantity
+
+__all__ = [
+    "Method",
+    "SimOptions",
+    "add_counters",
+    "build_integrator",
+    "fixed_step_substeps",
+    "parse_method",
+    "short_error",
+    "spectral_radius",
+]
+
+
+class Method(StrEnum):
+    """Integration method of :func:`chs_ocp.sim.simulate.simulate` (see the module docstring)."""
+
+    CVODES = "cvodes"
+    IDAS = "idas"
+    RK4 = "rk4"
+    COLLOCATION = "collocation"
+
+
+_PLUGIN = {
+    Method.CVODES: "cvodes",
+    Method.IDAS: "idas",
+    Method.RK4: "rk",
+    Method.COLLOCATION: "collocation",
+}
+
+# Largest internal step [s] of the fixed-step methods when ``SimOptions.substeps`` is None:
+# the default dt of 0.05 s then gets 20 RK4 steps or 5 Radau steps per interval, which resolves
+# the millisecond time constants of smoothed track friction (RK4) or integrates them stably.
+_DEFAULT_MAX_STEP = {Method.RK4: 2.5e-3, Method.COLLOCATION: 1.0e-2}
+
+_COLLOCATION_DEGREE = 3
+
+# Default rk4 step: h = _RK4_STABLE_STEP / spectral radius of df/dx at the start (capped at
+# _DEFAULT_MAX_STEP); RK4's real stability limit is h |lambda| = 2.785.
+_RK4_STABLE_STEP = 2.0
+
+
+@declared
+class SimOptions:
+    """Numerical options of :func:`chs_ocp.sim.simulate.simulate`.
+
+    Parameters
+    ----------
+    reltol : float
+        Relative tolerance of the adaptive methods (cvodes, idas) [-].
+    abstol : float
+        Absolute tolerance of the adaptive methods, in the units of each state.
+    substeps : int or None
+        Internal steps per output interval of the fixed-step methods (rk4, collocation).
+        None chooses ``ceil(dt / h)``: for collocation ``h`` = 10 ms; for rk4
+        ``h = min(2 / rho, 2.5 ms)`` with ``rho`` the spectral radius of the Jacobian of
+        ``model.dynamics()`` with respect to ``x`` at ``(x0, u(0))`` (see the module
+        docstring). Ignored by the adaptive methods.
+    max_num_steps : int
+        Maximum number of internal steps of the adaptive methods per output interval; the
+        integrator fails (and the simulation stops) beyond it.
+    """
+
+    reltol: float = quantity("-", "relative tolerance of cvodes and idas", default=1e-8,
+                             gt=0.0, le=1.0)
+    abstol: float = quantity("state units", "absolute tolerance of cvodes and idas",
+                             default=1e-8, gt=0.0, le=1e3)
+    substeps: int | None = integer("internal steps per output interval of rk4 and collocation "
+                                   "(None: chosen from the Jacobian)", default=None, ge=1,
+                                   le=1_000_000)
+    max_num_steps: int = integer("internal steps of cvodes and idas per output interval",
+                                 default=10_000, ge=1, le=100_000_000)
+
+
+def parse_method(method: Method | str | None) -> Method:
+    """Return the :class:`Method` for ``method`` (None -> cvodes)."""
+    if method is None:
+        return Method.CVODES
+    try:
+        return Method(method)
+    except ValueError:
+        allowed = ", ".join(repr(m.value) for m in Method)
+        raise ValueError(f"method must be one of {allowed} or None, got {method!r}") from None
+
+
+def fixed_step_substeps(method: Method, dt: float, options: SimOptions, dynamics: ca.Function,
+                        x0: np.ndarray, u0: np.ndarray) -> int | None:
+    """Internal steps per interval of a fixed-step method (None for adaptive methods).
+
+    Parameters
+    ----------
+    method : Method
+        The integration method.
+    dt : float
+        Output interval [s].
+    options : SimOptions
+        ``substeps``, if set, is returned as it is.
+    dynamics : casadi.Function
+        ``xdot = f(x, u)`` (for the rk4 step from its spectral radius).
+    x0 : numpy.ndarray, shape (nx,)
+        Initial state.
+    u0 : numpy.ndarray, shape (nu,)
+        First input.
+
+    Returns
+    -------
+    int or None
+        ``ceil(dt / h)`` with ``h`` the method's default step (see the module docstring).
+    """
+    if method not in _DEFAULT_MAX_STEP:
+        return None
+    if options.substeps is not None:
+        return options.substeps
+    h = _DEFAULT_MAX_STEP[method]
+    if method is Method.RK4:
+        rho = spectral_radius(dynamics, x0, u0)
+        if math.isfinite(rho) and rho > 0.0:
+            h = min(h, _RK4_STABLE_STEP / rho)
+    return max(1, math.ceil(dt / h - 1e-9))
+
+
+def spectral_radius(dynamics: ca.Function, x: np.ndarray, u: np.ndarray) -> float:
+    """Largest ``|lambda|`` of the Jacobian ``df/dx`` of ``xdot = f(x, u)`` at a point [1/s].
+
+    Parameters
+    ----------
+    dynamics : casadi.Function
+        ``xdot = f(x, u)`` with named inputs ``'x'``, ``'u'`` and output ``'xdot'``.
+    x : numpy.ndarray, shape (nx,)
+        State.
+    u : numpy.ndarray, shape (nu,)
+        Input.
+
+    Returns
+    -------
+    float
+        ``max |eig(df/dx)|``; NaN if the Jacobian is not finite (e.g. a non-finite input).
+    """
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
+        return math.nan
+    try:
+        f = dynamics.expand()
+        sym = ca.SX.sym
+    except RuntimeError:  # MX function with calls that cannot be expanded
+        f = dynamics
+        sym = ca.MX.sym
+    xs, us = sym("x", f.size1_in("x")), sym("u", f.size1_in("u"))
+    jac = ca.Function("jac_x", [xs, us], [ca.jacobian(f(x=xs, u=us)["xdot"], xs)])
+    matrix = np.asarray(jac(x, u), dtype=float)
+    if not np.all(np.isfinite(matrix)):
+        return math.nan
+    return float(np.max(np.abs(np.linalg.eigvals(matrix))))
+
+
+def build_integrator(
+    dynamics: ca.Function, method: Method, substeps: int | None, options: SimOptions
+) -> ca.Function:
+    """One-interval integrator of ``dx/ds = h f(x, u)``, ``s in [0, 1]``, with ``p = h`` [s].
+
+    Inputs ``x0`` (nx,), ``u`` (nu,), ``p`` (1,); output ``xf`` (nx,) at ``s = 1``.
+    """
+    try:
+        f = dynamics.expand()
+        sym = ca.SX.sym
+    except RuntimeError:  # MX function with calls that cannot be expanded (e.g. a linsol)
+        f = dynamics
+        sym = ca.MX.sym
+    x = sym("x", f.size1_in("x"))
+    u = sym("u", f.size1_in("u"))
+    h = sym("h")
+    dae = {"x": x, "u": u, "p": h, "ode": h * f(x=x, u=u)["xdot"]}
+    if method in (Method.CVODES, Method.IDAS):
+        opts: dict[str, Any] = {
+            "reltol": options.reltol,
+            "abstol": options.abstol,
+            "max_num_steps": options.max_num_steps,
+        }
+    elif method is Method.RK4:
+        opts = {"number_of_finite_elements": substeps}
+    else:
+        opts = {
+            "number_of_finite_elements": substeps,
+            "collocation_scheme": "radau",
+            "interpolation_order": _COLLOCATION_DEGREE,
+        }
+    return ca.integrator("plant", _PLUGIN[method], dae, 0.0, 1.0, opts)
+
+
+def add_counters(counters: dict[str, int], stats: dict[str, Any]) -> None:
+    """Add the integer counters of one integrator call (forward problem only) to ``counters``."""
+    for key, value in stats.items():
+        if isinstance(value, int) and not isinstance(value, bool) and not key.endswith("B"):
+            counters[key] = counters.get(key, 0) + value
+
+
+def short_error(error: str) -> str:
+    """The informative line of a CasADi error message, without source paths."""
+    lines = [
+        line.strip()
+        for line in error.splitlines()
+        if line.strip() and not line.startswith("Error in Function")
+    ]
+    line = lines[0] if lines else error.strip()
+    return re.sub(r"^\S*\.(?:cpp|hpp):\d+:\s*", "", line)
