@@ -63,7 +63,8 @@ def test_layout_from_dict_round_trip_and_errors():
     layout = MineLayout(crosscut_angle_deg=60.0, n_entries=4)
     assert layout_from_dict(layout.to_dict()) == layout
     data = layout.to_dict()
-    with pytest.raises(MineError, match=r"x.toml: key 'mine.entry_width': must be > 0"):
+    with pytest.raises(MineError, match=r"x.toml: key 'mine.entry_width': must be >= 1 \[m\] "
+                                        r"\(plausible range \[1, 50\]\)"):
         layout_from_dict({**data, "entry_width": -1.0}, "x.toml")
     with pytest.raises(MineError, match=r"key 'mine.pillar_size': unknown key"):
         layout_from_dict({**data, "pillar_size": 1.0}, "x.toml")

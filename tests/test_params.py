@@ -12,6 +12,7 @@ from typing import Any
 
 import pytest
 
+from chs_ocp.config.declare import PlausibilityWarning
 from chs_ocp.config.errors import InputFileError
 from chs_ocp.config.model_file import (
     ModelFileError,
@@ -21,6 +22,7 @@ from chs_ocp.config.model_file import (
 )
 from chs_ocp.config.params import (
     GRAVITY,
+    MAX_MBC,
     DollyParams,
     MBCParams,
     ModelParams,
@@ -262,7 +264,7 @@ def test_frozen() -> None:
     {"mbc.cg_offset_x": 0, "mbc.cg_offset_y": 0}, {"mbc.cg_offset_x": -0.2,
                                                     "mbc.cg_offset_y": -0.1},
     {"terrain.friction_angle_deg": 89.9}, {"mbc.track_length": 7.6},
-    {"mbc.rear_pin_offset": 3.8}, {"dolly.travel_max": 3.8}, {"n_mbc": 2}, {"n_mbc": 32},
+    {"mbc.rear_pin_offset": 3.8}, {"dolly.travel_max": 3.8}, {"n_mbc": 2}, {"n_mbc": MAX_MBC},
     {"tail": True}, {"pig.length": 3.9},  # 3.2 + 3.9 + 0.5 = 7.6: just reaches
 ])
 def test_valid_extremes_accepted(changes: dict[str, object]) -> None:
@@ -333,10 +335,49 @@ BAD_VALUES = [
     ("mbc.rear_pin_offset", 3.81, "mbc.rear_pin_offset"),  # beyond body_length / 2
     ("mbc.rear_pin_offset", -0.1, "mbc.rear_pin_offset"),
     ("mbc_overrides[0].tread", 0.3, "mbc_overrides[0].tread"),  # overlap in MBC 2 only
+    ("mbc.body_width", 2.5, "mbc.body_width"),  # < tread + track_width = 2.65 m
+    ("mbc_overrides[0].body_width", 2.0, "mbc_overrides[0].body_width"),
     # mbc_overrides index
     ("mbc_overrides[0].index", 4, "mbc_overrides[0].index"),
     ("mbc_overrides[0].index", 0, "mbc_overrides[0].index"),
 ]
+
+
+IMPLAUSIBLE = [
+    ("mbc.mass", 1e300), ("mbc.mass", 1e-300), ("pig.mass", 1e300), ("dolly.mass", 1e-300),
+    ("mbc.track_length", 1e300), ("pig.length", 1e-300), ("terrain.mu_y", 1e300),
+    ("terrain.cohesion", 1e300), ("dolly.friction", 1e300), ("smoothing.velocity", 1e-300),
+    ("smoothing.dolly_velocity", 1e300), ("terrain.shear_modulus", 1e-300),
+    ("n_mbc", 1000), ("n_mbc", MAX_MBC + 1),
+]
+
+
+@pytest.mark.parametrize(("dotted", "value"), IMPLAUSIBLE,
+                         ids=[f"{d}={v!r}" for d, v in IMPLAUSIBLE])
+def test_implausible_value_is_an_error_quoting_the_range(tmp_path: Path, dotted: str,
+                                                          value: object) -> None:
+    data = _base()
+    _set(data, dotted, value)
+    with pytest.raises(ModelFileError) as info:
+        load_params(_write(tmp_path, data))
+    message = str(info.value)
+    assert f"key '{dotted}'" in message and "plausible range [" in message, message
+
+
+def test_unusual_value_warns_naming_file_and_key(tmp_path: Path) -> None:
+    data = _base()
+    _set(data, "dolly.friction", 0.9)  # possible (dry steel on steel: ~0.6-0.8), unusual
+    path = _write(tmp_path, data)
+    with pytest.warns(PlausibilityWarning, match=r"bad\.toml: key 'dolly\.friction': 0\.9 "
+                                                 r"\[-\] is unusual"):
+        p = load_params(path)
+    assert p.dolly.friction == 0.9
+
+
+def test_shipped_model_files_are_usual(recwarn) -> None:
+    for path in MODEL_FILES:
+        load_params(path)
+    assert not [w for w in recwarn if issubclass(w.category, PlausibilityWarning)]
 
 
 @pytest.mark.parametrize(("dotted", "value", "key"), BAD_VALUES,
@@ -419,7 +460,7 @@ def test_missing_file_is_file_not_found(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("cls", "kwargs", "field_name", "unit"), [
     (TerrainParams, {"cohesion": -1.0}, "cohesion", "Pa"),
-    (TerrainParams, {"friction_angle": math.pi / 2}, "friction_angle", "rad"),
+    (TerrainParams, {"friction_angle_deg": 90.0}, "friction_angle_deg", "deg"),
     (TerrainParams, {"shear_modulus": 0.0}, "shear_modulus", "[m]"),
     (MBCParams, {"mass": True}, "mass", "kg"),
     (MBCParams, {"track_width": 3.0}, "track_width", " m"),
@@ -440,8 +481,8 @@ def test_dataclass_validation(cls: type, kwargs: dict[str, object], field_name: 
 
 def test_ints_become_floats_and_model_params_checks() -> None:
     p = load_params(MODELS / "chs_3mbc.toml")
-    s = SmoothingParams(velocity=1, force=2, dolly_velocity=3)
-    assert isinstance(s.velocity, float) and s == SmoothingParams(1.0, 2.0, 3.0)
+    s = SmoothingParams(velocity=1, force=2, dolly_velocity=1)
+    assert isinstance(s.velocity, float) and s == SmoothingParams(1.0, 2.0, 1.0)
     with pytest.raises(ParameterError, match="mbcs"):
         p.replace(mbcs=p.mbcs[:2])
     with pytest.raises(ParameterError, match="n_mbc"):

@@ -15,37 +15,72 @@ Instead of a ``[terrain]`` table a model file may say ``terrain = "terrain/dry_s
 a path, relative to the model file, of a TOML file holding one ``[terrain]`` table (a terrain
 preset). Overrides are applied on top of the preset.
 
-:func:`load_params` and :func:`params_from_dict` report every problem (unknown, missing or
-mistyped keys, the dataclasses' :class:`chs_ocp.config.params.ParameterError`) as a
-:class:`ModelFileError` naming the file and the dotted key.
+:class:`ModelFile` declares the file (the tables are the declared dataclasses of
+:mod:`chs_ocp.config.params`; :class:`TerrainPreset` a terrain preset file); its JSON Schema
+is ``chs-ocp schema model``. :func:`load_params` and :func:`params_from_dict` report every
+problem (unknown, missing or mistyped keys, values outside their plausible range, broken
+cross-field rules) as a :class:`ModelFileError` naming the file and the dotted key, and warn
+(:class:`chs_ocp.config.declare.PlausibilityWarning`) about values outside their usual range.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 import os
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
+import pydantic
+from pydantic import BaseModel, ValidationError, model_validator
+
+from chs_ocp.config.declare import (
+    TABLE_CONFIG,
+    ParameterError,
+    PlausibilityWarning,
+    RuleError,
+    added_keys,
+    fields_of,
+    integer,
+    option,
+    problem_of,
+    table,
+    unusual_values,
+)
 from chs_ocp.config.errors import InputFileError, read_toml
 from chs_ocp.config.params import (
+    MAX_MBC,
     DollyParams,
     MBCParams,
     ModelParams,
-    ParameterError,
     PigParams,
     SmoothingParams,
     TerrainParams,
-    _fmt,
-    _is_number,
 )
 
-__all__ = ["ADDED_KEYS", "ModelFileError", "SchemaNotice", "load_params", "params_from_dict",
-           "with_overrides"]
+__all__ = ["ADDED_KEYS", "MBCOverride", "ModelFile", "ModelFileError", "Overrides",
+           "SchemaNotice", "TerrainPreset", "flatten_overrides", "load_params",
+           "params_from_dict", "with_overrides"]
+
+
+def flatten_overrides(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested tables to dotted keys: ``{"terrain": {"mu_y": 0.6}}`` -> ``{"terrain.mu_y": 0.6}``."""
+    flat: dict[str, Any] = {}
+    for name, value in table.items():
+        key = f"{prefix}.{name}" if prefix else name
+        if isinstance(value, Mapping):
+            flat.update(flatten_overrides(value, key))
+        else:
+            flat[key] = value
+    return flat
+
+
+Overrides = Annotated[dict[str, Any], pydantic.AfterValidator(flatten_overrides)]
+"""A table of model overrides in a scenario file: dotted model keys (``"terrain.mu_y" = 0.6``)
+or nested tables (``terrain.mu_y = 0.6``), flattened to dotted keys; the keys and values are
+validated when the model is loaded with them."""
 
 
 class SchemaNotice(UserWarning):
@@ -56,36 +91,81 @@ class ModelFileError(InputFileError):
     """A model file (or model dictionary) is invalid.
 
     The message names the file and the dotted key, e.g.
-    ``"models/x.toml: key 'terrain.mu_y': must be >= 0 [-], got -0.1"``. Values set through
-    ``overrides`` are reported with the source ``"<file> (override)"`` (see
-    :class:`chs_ocp.config.errors.InputFileError`).
+    ``"models/x.toml: key 'terrain.mu_y': must be >= 0 [-] (plausible range [0, 2]), got
+    -0.1"``. Values set through ``overrides`` are reported with the source
+    ``"<file> (override)"`` (see :class:`chs_ocp.config.errors.InputFileError`).
     """
 
 
-_TABLES: dict[str, tuple[str, ...]] = {
-    "terrain": TerrainParams.FILE_KEYS,
-    "mbc": tuple(f.name for f in dataclasses.fields(MBCParams)),
-    "pig": tuple(f.name for f in dataclasses.fields(PigParams)),
-    "dolly": tuple(f.name for f in dataclasses.fields(DollyParams)),
-    "smoothing": tuple(f.name for f in dataclasses.fields(SmoothingParams)),
-}
+def _optional(info: pydantic.fields.FieldInfo) -> tuple[Any, Any]:
+    """``(float | None, field)``: the field of ``[mbc]`` as an optional per-MBC change."""
+    changed = copy.copy(info)
+    changed.default = None
+    return float | None, changed
+
+
+MBCOverride = pydantic.create_model(
+    "MBCOverride",
+    __config__=TABLE_CONFIG,
+    __doc__="One ``[[mbc_overrides]]`` entry: the MBC's 1-based index and the keys of [mbc] "
+            "that differ for it.",
+    index=(int, integer("1-based number of the MBC that differs", ge=1, le=MAX_MBC)),
+    **{name: _optional(info) for name, info in fields_of(MBCParams).items()},
+)
+
+
+class ModelFile(BaseModel):
+    """A model file (schema in ``DESIGN.md``): the train and its floor."""
+
+    model_config = TABLE_CONFIG
+
+    name: str = option("human-readable model name")
+    n_mbc: int = integer("number of MBCs N", ge=1, le=MAX_MBC)
+    tail: bool = option("true: the last pig rides a dolly on a fixed belt tailpiece")
+    terrain: TerrainParams = table("the floor (eqs. 4.1, 4.18, 4.19), or the path of a terrain "
+                                   "preset relative to the model file")
+    mbc: MBCParams = table("one MBC, shared by all (eqs. 4.24-4.29)")
+    mbc_overrides: list[MBCOverride] = table(  # type: ignore[valid-type]
+        "MBCs that differ from [mbc]", default_factory=list)
+    pig: PigParams = table("piggyback conveyor (eqs. 4.30-4.41)")
+    dolly: DollyParams = table("dolly and its end zones (sec. 4.4)")
+    smoothing: SmoothingParams = table("scales of the smooth sign/abs")
+
+    @model_validator(mode="after")
+    def _indices(self) -> ModelFile:
+        seen: dict[int, int] = {}
+        for pos, entry in enumerate(self.mbc_overrides):
+            key = f"mbc_overrides[{pos}].index"
+            if entry.index > self.n_mbc:
+                raise RuleError(key, f"MBC index out of range: must be in 1..{self.n_mbc}, got "
+                                     f"{entry.index}")
+            if entry.index in seen:
+                raise RuleError(key, f"duplicate MBC index {entry.index} (also in "
+                                     f"mbc_overrides[{seen[entry.index]}])")
+            seen[entry.index] = pos
+        return self
+
+
+class TerrainPreset(BaseModel):
+    """A terrain preset file (``models/terrain/*.toml``): one ``[terrain]`` table."""
+
+    model_config = TABLE_CONFIG
+
+    terrain: TerrainParams = table("the floor (eqs. 4.1, 4.18, 4.19)")
+
+
+_TABLES = ("terrain", "mbc", "pig", "dolly", "smoothing")
+_TOP_SCALARS = ("name", "n_mbc", "tail")
+_OVERRIDABLE = (*_TOP_SCALARS, "terrain",
+                *(f"{t}.{k}" for t in _TABLES for k in fields_of(ModelFile.model_fields[t]
+                                                                 .annotation)))
 #: Keys added after the published schema (DESIGN.md), with their documented defaults: a file
 #: written to the published schema loads, with a one-line notice (:class:`SchemaNotice`).
-ADDED_KEYS: dict[str, float] = {"smoothing.dolly_velocity": 1e-4}
-_TOP_SCALARS = ("name", "n_mbc", "tail")
-_REQUIRED = (*_TOP_SCALARS, *_TABLES)
-_OPTIONAL = ("mbc_overrides",)
-_UNITS: dict[str, str] = {
-    **{f"{t}.{f.name}": f.metadata["unit"]
-       for t, cls in (("mbc", MBCParams), ("pig", PigParams), ("dolly", DollyParams),
-                      ("smoothing", SmoothingParams), ("terrain", TerrainParams))
-       for f in dataclasses.fields(cls)},
-    "terrain.friction_angle_deg": "deg",
-}
+ADDED_KEYS: dict[str, float] = added_keys(ModelFile)
 
 
 class _Loader:
-    """Validate one raw model dictionary; remembers where each value came from."""
+    """Load one raw model dictionary; remembers where each value came from."""
 
     def __init__(self, source: str, base_dir: Path) -> None:
         self.source = source
@@ -97,10 +177,10 @@ class _Loader:
             return self.origin[key]
         return self.origin.get(key.split(".")[0], self.source)
 
-    def error(self, key: str, detail: str) -> ModelFileError:
+    def error(self, keys: tuple[str, ...], detail: str) -> ModelFileError:
+        """The error of the first of ``keys`` that was overridden, else of the first."""
+        key = next((k for k in keys if k in self.origin), keys[0])
         return ModelFileError(self.where(key), key, detail)
-
-    # -- raw-dict stages -------------------------------------------------------------------
 
     def apply_overrides(self, data: dict[str, Any], overrides: Mapping[str, object],
                         stage: str) -> None:
@@ -110,25 +190,20 @@ class _Loader:
             raise ModelFileError(label, "", "overrides must be a mapping of dotted keys to "
                                             f"values, got {type(overrides).__name__}")
         for key, value in overrides.items():
-            if not isinstance(key, str):
-                raise ModelFileError(label, str(key), "override keys must be strings")
-            parts = key.split(".")
-            if len(parts) == 1 and key in (*_TOP_SCALARS, "terrain"):
-                if (key == "terrain") == (stage == "table"):
-                    data[key] = copy.deepcopy(value)
-                    self.origin[key] = label
+            if not isinstance(key, str) or key not in _OVERRIDABLE:
+                raise ModelFileError(label, str(key), f"unknown override key (known: "
+                                                      f"{', '.join(_OVERRIDABLE)})")
+            if (key == "terrain") != (stage == "table"):
                 continue
-            if len(parts) != 2 or parts[0] not in _TABLES or parts[1] not in _TABLES[parts[0]]:
-                known = ", ".join([*_TOP_SCALARS, "terrain"]
-                                  + [f"{t}.{k}" for t, keys in _TABLES.items() for k in keys])
-                raise ModelFileError(label, key, f"unknown override key (known: {known})")
-            if stage == "table":
-                continue
-            table = data.setdefault(parts[0], {})
-            if not isinstance(table, dict):
-                raise self.error(parts[0], "must be a table to apply override "
-                                           f"'{key}', got {type(table).__name__}")
-            table[parts[1]] = copy.deepcopy(value)
+            if "." not in key:
+                data[key] = copy.deepcopy(value)
+            else:
+                name, field = key.split(".")
+                part = data.setdefault(name, {})
+                if not isinstance(part, dict):
+                    raise self.error((name,), f"must be a table to apply override '{key}', "
+                                              f"got {type(part).__name__}")
+                part[field] = copy.deepcopy(value)
             self.origin[key] = label
 
     def resolve_terrain_preset(self, data: dict[str, Any]) -> None:
@@ -141,134 +216,59 @@ class _Loader:
         try:
             preset = read_toml(path, ModelFileError)
         except OSError as exc:
-            raise self.error("terrain", f"cannot read terrain preset '{label}': "
-                                        f"{exc.strerror or exc}") from exc
-        unknown = sorted(set(preset) - {"terrain"})
-        if unknown:
-            raise ModelFileError(label, unknown[0],
-                                 "unknown key (a terrain preset holds only a [terrain] table)")
-        if "terrain" not in preset:
-            raise ModelFileError(label, "terrain", "missing required table")
+            raise self.error(("terrain",), f"cannot read terrain preset '{label}': "
+                                           f"{exc.strerror or exc}") from exc
+        try:
+            TerrainPreset.model_validate(preset)
+        except ValidationError as exc:
+            problem = problem_of(exc, TerrainPreset)
+            raise ModelFileError(label, problem.keys[0], problem.detail) from None
         data["terrain"] = preset["terrain"]
         self.origin["terrain"] = label
 
-    def check_structure(self, data: dict[str, Any]) -> None:
-        """Unknown keys, missing keys and types, at every level."""
-        for key in data:
-            if key not in _REQUIRED and key not in _OPTIONAL:
-                raise self.error(key, "unknown key")
-        for key in _REQUIRED:
-            if key not in data:
-                raise self.error(key, "missing required key")
-        if not isinstance(data["name"], str):
-            raise self.error("name", f"must be a string, got {type(data['name']).__name__}")
-        n_mbc = data["n_mbc"]
-        if isinstance(n_mbc, bool) or not isinstance(n_mbc, int):
-            raise self.error("n_mbc", f"must be an integer [-], got {type(n_mbc).__name__} "
-                                      f"{_fmt(n_mbc)}")
-        if n_mbc < 1:
-            raise self.error("n_mbc", f"must be >= 1 [-], got {n_mbc}")
-        if not isinstance(data["tail"], bool):
-            raise self.error("tail", f"must be a boolean, got {type(data['tail']).__name__}")
-        for table, keys in _TABLES.items():
-            self.check_table(data[table], table, keys, required=True)
-        entries = data.get("mbc_overrides", [])
-        if not isinstance(entries, list):
-            raise self.error("mbc_overrides",
-                             f"must be an array of tables, got {type(entries).__name__}")
-        seen: dict[int, int] = {}
-        for pos, entry in enumerate(entries):
-            prefix = f"mbc_overrides[{pos}]"
-            if not isinstance(entry, Mapping):
-                raise self.error(prefix, f"must be a table, got {type(entry).__name__}")
-            if "index" not in entry:
-                raise self.error(f"{prefix}.index", "missing required key")
-            rest = {k: v for k, v in entry.items() if k != "index"}
-            self.check_table(rest, prefix, _TABLES["mbc"], required=False, unit_table="mbc")
-            index = entry["index"]
-            if isinstance(index, bool) or not isinstance(index, int):
-                raise self.error(f"{prefix}.index", f"must be an integer (1-based MBC number), "
-                                                    f"got {type(index).__name__} {_fmt(index)}")
-            if not 1 <= index <= n_mbc:
-                raise self.error(f"{prefix}.index",
-                                 f"MBC index out of range: must be in 1..{n_mbc}, got {index}")
-            if index in seen:
-                raise self.error(f"{prefix}.index", f"duplicate MBC index {index} (also in "
-                                                    f"mbc_overrides[{seen[index]}])")
-            seen[index] = pos
-
-    def check_table(self, table: object, prefix: str, keys: tuple[str, ...], *,
-                    required: bool, unit_table: str | None = None) -> None:
-        if not isinstance(table, Mapping):
-            raise self.error(prefix, f"must be a table, got {type(table).__name__}")
-        for key in table:
-            if key not in keys:
-                raise self.error(f"{prefix}.{key}", "unknown key")
-        if required:
-            for key in keys:
-                dotted = f"{prefix}.{key}"
-                if key in table:
-                    continue
-                if dotted not in ADDED_KEYS:
-                    raise self.error(dotted, "missing required key")
-                table[key] = ADDED_KEYS[dotted]
-                warnings.warn(f"{self.where(dotted)}: key '{dotted}' is not set (added after "
-                              f"the published schema): using its default {ADDED_KEYS[dotted]} "
-                              f"{_UNITS[dotted]}", SchemaNotice, stacklevel=2)
-        for key, value in table.items():
-            if not _is_number(value):
-                unit = _UNITS[f"{unit_table or prefix}.{key}"]
-                raise self.error(f"{prefix}.{key}", f"must be a number [{unit}], got "
-                                                    f"{type(value).__name__} {_fmt(value)}")
-
-    # -- dataclass stage -------------------------------------------------------------------
+    def fill_added_keys(self, data: dict[str, Any]) -> None:
+        """Give keys added after the published schema their default, with a notice."""
+        for key, default in ADDED_KEYS.items():
+            name, field = key.split(".")
+            part = data.get(name)
+            if isinstance(part, dict) and field not in part:
+                part[field] = default
+                unit = fields_of(ModelFile.model_fields[name].annotation)[field]
+                warnings.warn(f"{self.where(key)}: key '{key}' is not set (added after the "
+                              f"published schema): using its default {default} "
+                              f"{unit.json_schema_extra['unit']}",  # type: ignore[index]
+                              SchemaNotice, stacklevel=4)
 
     def build(self, data: dict[str, Any]) -> ModelParams:
-        terrain_raw = dict(data["terrain"])
-        phi_deg = terrain_raw.pop("friction_angle_deg")
-        if not (math.isfinite(phi_deg) and 0.0 <= phi_deg < 90.0):
-            raise self.error("terrain.friction_angle_deg",
-                             f"must be in [0, 90) [deg], got {phi_deg:g}")
-        terrain = self.make(TerrainParams, "terrain", friction_angle=math.radians(phi_deg),
-                            **terrain_raw)
-        shared = self.make(MBCParams, "mbc", **data["mbc"])
-        per_mbc: dict[int, tuple[int, dict[str, Any]]] = {
-            e["index"]: (pos, {k: v for k, v in e.items() if k != "index"})
-            for pos, e in enumerate(data.get("mbc_overrides", []))
-        }
+        try:
+            file = ModelFile.model_validate(data)
+        except ValidationError as exc:
+            problem = problem_of(exc, ModelFile)
+            raise self.error(problem.keys, problem.detail) from None
         mbcs = []
-        for index in range(1, data["n_mbc"] + 1):
-            if index not in per_mbc:
-                mbcs.append(shared)
-                continue
-            pos, changes = per_mbc[index]
+        per_mbc = {e.index: (pos, e.model_dump(exclude_none=True))
+                   for pos, e in enumerate(file.mbc_overrides)}
+        for index in range(1, file.n_mbc + 1):
+            pos, changes = per_mbc.get(index, (None, {"index": index}))
+            del changes["index"]
             try:
-                mbcs.append(dataclasses.replace(shared, **changes))
+                mbcs.append(dataclasses.replace(file.mbc, **changes))
             except ParameterError as exc:
-                involved = [f for f in exc.fields if f in changes] or [exc.fields[0]]
-                key = (f"mbc_overrides[{pos}].{involved[0]}" if involved[0] in changes
-                       else f"mbc.{involved[0]}")
-                raise self.error(key, f"(MBC {index}) {exc.detail}") from exc
-        pig = self.make(PigParams, "pig", **data["pig"])
-        dolly = self.make(DollyParams, "dolly", **data["dolly"])
-        smoothing = self.make(SmoothingParams, "smoothing", **data["smoothing"])
+                keys = tuple(f"mbc_overrides[{pos}].{f}" if f in changes else f"mbc.{f}"
+                             for f in exc.fields)
+                key = next((k for k in keys if "overrides" in k), keys[0])
+                raise self.error((key,), f"(MBC {index}) {exc.detail}") from None
         try:
-            return ModelParams(name=data["name"], n_mbc=data["n_mbc"], tail=data["tail"],
-                               terrain=terrain, mbcs=tuple(mbcs), pig=pig, dolly=dolly,
-                               smoothing=smoothing, source=self.source)
+            params = ModelParams(name=file.name, n_mbc=file.n_mbc, tail=file.tail,
+                                 terrain=file.terrain, mbcs=tuple(mbcs), pig=file.pig,
+                                 dolly=file.dolly, smoothing=file.smoothing,
+                                 source=self.source)
         except ParameterError as exc:
-            overridden = [k for k in exc.fields if k in self.origin]
-            raise self.error((overridden or list(exc.fields))[0], exc.detail) from exc
-
-    def make(self, cls: type, table: str, **values: Any) -> Any:
-        try:
-            return cls(**values)
-        except ParameterError as exc:
-            # report the involved field that was overridden, if any, else the primary one
-            names = ["friction_angle_deg" if f == "friction_angle" else f for f in exc.fields]
-            overridden = [f for f in names if f"{table}.{f}" in self.origin]
-            key = f"{table}.{(overridden or names)[0]}"
-            raise self.error(key, exc.detail) from exc
+            raise self.error(exc.fields, exc.detail) from None
+        for key, detail in unusual_values(file):
+            warnings.warn(f"{self.where(key)}: key '{key}': {detail}", PlausibilityWarning,
+                          stacklevel=4)
+        return params
 
 
 def params_from_dict(data: Mapping[str, Any], source: str = "<dict>",
@@ -313,7 +313,7 @@ def _params_from_dict(data: Mapping[str, Any], source: str, base_dir: Path,
     loader.apply_overrides(raw, overrides, stage="table")
     loader.resolve_terrain_preset(raw)
     loader.apply_overrides(raw, overrides, stage="values")
-    loader.check_structure(raw)
+    loader.fill_added_keys(raw)
     return loader.build(raw)
 
 

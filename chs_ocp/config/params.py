@@ -1,4 +1,4 @@
-"""Model parameters: frozen, validated dataclasses (loaded from files by ``model_file.py``).
+"""Model parameters: frozen, declared dataclasses (loaded from files by ``model_file.py``).
 
 One dataclass per table of a model file (schema in ``DESIGN.md``; loading, terrain presets and
 dotted-key overrides in :mod:`chs_ocp.config.model_file`)::
@@ -10,14 +10,17 @@ dotted-key overrides in :mod:`chs_ocp.config.model_file`)::
     SmoothingParams   [smoothing] scales of the smooth sign/abs
     ModelParams       the whole train: the above, ``n_mbc``, ``tail``, one MBCParams per MBC
 
-Every value is SI; angles are in radians in the dataclasses (degrees in files, ``_deg``
-suffix). Each dataclass validates itself in ``__post_init__`` (a :class:`ParameterError`,
-a ``ValueError`` naming the field and its unit).
+Every value is SI except angles, which are in degrees (``_deg`` suffix) as in the files; the
+physics reads them in radians through properties (``TerrainParams.friction_angle``). Each
+dataclass is a declaration (:mod:`chs_ocp.config.declare`): every field carries its unit, a
+one-line description, its plausible range and its usual range; building one with a bad value
+raises a :class:`ParameterError` naming the field and its unit.
 
 Geometric admissibility rules (checked by :class:`MBCParams`, :class:`DollyParams` and
 :class:`ModelParams`):
 
 - tracks must not overlap: ``track_width < tread``;
+- the footprint covers the tracks: ``body_width >= tread + track_width``;
 - the ground contact fits the body: ``track_length <= body_length``;
 - the rear pin lies on the body, behind (or at) its centre:
   ``0 <= rear_pin_offset <= body_length / 2``;
@@ -39,12 +42,23 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
-from dataclasses import dataclass, field
-from typing import Any, ClassVar, Self
+from typing import Any, Self
+
+from pydantic import model_validator
+
+from chs_ocp.config.declare import (
+    ParameterError,
+    RuleError,
+    declared,
+    integer,
+    option,
+    quantity,
+    table,
+)
 
 __all__ = [
     "GRAVITY",
+    "MAX_MBC",
     "DollyParams",
     "MBCParams",
     "ModelParams",
@@ -57,84 +71,9 @@ __all__ = [
 GRAVITY = 9.80665
 """Standard gravity [m/s^2]."""
 
-# --------------------------------------------------------------------------------------------
-# errors
-# --------------------------------------------------------------------------------------------
 
-
-class ParameterError(ValueError):
-    """Invalid value of a parameter dataclass field (raised by ``__post_init__``).
-
-    The message names the class, the field and its unit, e.g.
-    ``"TerrainParams.mu_y: must be >= 0 [-], got -0.1"``.
-
-    Attributes
-    ----------
-    fields : tuple of str
-        Field(s) involved, the first being the one reported (cross-field rules list more).
-    detail : str
-        What is wrong, with the unit.
-    """
-
-    def __init__(self, owner: str, fields: str | tuple[str, ...], detail: str) -> None:
-        self.fields = (fields,) if isinstance(fields, str) else tuple(fields)
-        self.detail = detail
-        super().__init__(f"{owner}.{self.fields[0]}: {detail}")
-
-
-# --------------------------------------------------------------------------------------------
-# field validation helpers (data over code: each field carries its unit and rule)
-# --------------------------------------------------------------------------------------------
-
-_RULES = {
-    "pos": (lambda v: v > 0.0, "must be > 0"),
-    "nonneg": (lambda v: v >= 0.0, "must be >= 0"),
-    "real": (lambda v: True, ""),
-    "angle": (lambda v: 0.0 <= v < math.pi / 2, "must be in [0, pi/2)"),
-}
-
-
-def _param(unit: str, rule: str) -> Any:
-    """Dataclass field carrying its unit and validation rule as metadata."""
-    return field(metadata={"unit": unit, "rule": rule})
-
-
-def _is_number(value: object) -> bool:
-    """True for real numbers (int, float, numpy scalars), False for bools and the rest."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
-
-
-def _fmt(value: object) -> str:
-    return repr(value) if isinstance(value, str) else f"{value}"
-
-
-def _check_number(owner: str, name: str, value: object, unit: str) -> float:
-    """Return ``value`` as a finite float or raise a ``ParameterError``."""
-    if not _is_number(value):
-        raise ParameterError(
-            owner, name, f"must be a number [{unit}], got {type(value).__name__} {_fmt(value)}"
-        )
-    number = float(value)  # type: ignore[arg-type]
-    if not math.isfinite(number):
-        raise ParameterError(owner, name, f"must be finite [{unit}], got {number}")
-    return number
-
-
-class _Params:
-    """Mixin: generic field validation, ``replace`` and ``to_dict`` for the leaf dataclasses."""
-
-    def _validate_fields(self) -> None:
-        owner = type(self).__name__
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            unit, rule = f.metadata["unit"], f.metadata["rule"]
-            value = _check_number(owner, f.name, getattr(self, f.name), unit)
-            ok, text = _RULES[rule]
-            if not ok(value):
-                raise ParameterError(owner, f.name, f"{text} [{unit}], got {value:g}")
-            object.__setattr__(self, f.name, value)  # ints -> floats (frozen dataclass)
-
-    def _fail(self, fields: str | tuple[str, ...], detail: str) -> None:
-        raise ParameterError(type(self).__name__, fields, detail)
+class _Table:
+    """Mixin of the leaf tables: ``replace`` and ``to_dict``."""
 
     def replace(self, **changes: Any) -> Self:
         """Return a copy with ``changes`` applied (validated again), see ``dataclasses.replace``."""
@@ -145,71 +84,44 @@ class _Params:
         return dataclasses.asdict(self)  # type: ignore[call-overload]
 
 
-def _deg_from_rad(angle: float) -> float:
-    """Degrees of ``angle`` [rad], chosen so that ``math.radians`` gives ``angle`` back."""
-    deg = math.degrees(angle)
-    for candidate in (round(deg, 9), deg, math.nextafter(deg, math.inf),
-                      math.nextafter(deg, -math.inf)):
-        if math.radians(candidate) == angle:
-            return candidate
-    return deg
-
-
-# --------------------------------------------------------------------------------------------
-# parameter dataclasses
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class TerrainParams(_Params):
+@declared
+class TerrainParams(_Table):
     """Floor (terrain) parameters of the track-soil model (eqs. 4.1, 4.18, 4.19).
 
     Attributes
     ----------
     cohesion : float
-        Apparent cohesion c [Pa], >= 0 (file key ``cohesion``).
-    friction_angle : float
-        Angle of internal shearing resistance phi [rad], in [0, pi/2)
-        (file key ``friction_angle_deg``, in degrees).
+        Apparent cohesion c [Pa].
+    friction_angle_deg : float
+        Angle of internal shearing resistance phi [deg]; :attr:`friction_angle` in radians.
     shear_modulus : float
-        Shear deformation modulus K [m], > 0 (eq. 4.1).
+        Shear deformation modulus K [m] (eq. 4.1).
     mu_x : float
-        Longitudinal motion-resistance coefficient [-], >= 0 (eq. 4.18).
+        Longitudinal motion-resistance coefficient [-] (eq. 4.18).
     mu_y : float
-        Lateral resistance coefficient [-], >= 0 (eq. 4.19).
+        Lateral resistance coefficient [-] (eq. 4.19).
     """
 
-    cohesion: float = _param("Pa", "nonneg")
-    friction_angle: float = _param("rad", "angle")
-    shear_modulus: float = _param("m", "pos")
-    mu_x: float = _param("-", "nonneg")
-    mu_y: float = _param("-", "nonneg")
-
-    FILE_KEYS: ClassVar[tuple[str, ...]] = (
-        "cohesion", "friction_angle_deg", "shear_modulus", "mu_x", "mu_y",
-    )
-
-    def __post_init__(self) -> None:
-        self._validate_fields()
+    cohesion: float = quantity("Pa", "apparent cohesion c of the floor (eq. 4.1)",
+                               ge=0.0, le=1e6, usual=(0.0, 1e5))
+    friction_angle_deg: float = quantity("deg", "angle of internal shearing resistance phi "
+                                                "(eq. 4.1)", ge=0.0, lt=90.0,
+                                         usual=(0.0, 50.0))
+    shear_modulus: float = quantity("m", "shear deformation modulus K (eq. 4.1)",
+                                    ge=1e-4, le=1.0, usual=(1e-3, 0.3))
+    mu_x: float = quantity("-", "longitudinal motion-resistance coefficient (eq. 4.18)",
+                           ge=0.0, le=1.0, usual=(0.0, 0.3))
+    mu_y: float = quantity("-", "lateral resistance coefficient (eq. 4.19)",
+                           ge=0.0, le=2.0, usual=(0.0, 1.0))
 
     @property
-    def friction_angle_deg(self) -> float:
-        """Angle of internal shearing resistance phi [deg]."""
-        return _deg_from_rad(self.friction_angle)
-
-    def to_dict(self) -> dict[str, float]:
-        """Return the ``[terrain]`` table as in a model file (phi in degrees)."""
-        return {
-            "cohesion": self.cohesion,
-            "friction_angle_deg": self.friction_angle_deg,
-            "shear_modulus": self.shear_modulus,
-            "mu_x": self.mu_x,
-            "mu_y": self.mu_y,
-        }
+    def friction_angle(self) -> float:
+        """Angle of internal shearing resistance phi [rad]."""
+        return math.radians(self.friction_angle_deg)
 
 
-@dataclass(frozen=True)
-class MBCParams(_Params):
+@declared
+class MBCParams(_Table):
     """One Mobile Bridge Carrier: a skid-steered crawler (eqs. 4.24-4.29).
 
     Body frame: origin at the geometric centre, x forward, y left.
@@ -217,155 +129,181 @@ class MBCParams(_Params):
     Attributes
     ----------
     mass : float
-        Mass m [kg], > 0.
+        Mass m [kg].
     yaw_inertia : float
-        Yaw moment of inertia I about the CG [kg m^2], > 0.
+        Yaw moment of inertia I about the CG [kg m^2].
     track_length : float
-        Ground contact length l of each track [m], > 0, <= ``body_length``.
+        Ground contact length l of each track [m], <= ``body_length``.
     track_width : float
-        Track width w [m], > 0, < ``tread`` (tracks must not overlap).
+        Track width w [m], < ``tread`` (tracks must not overlap).
     tread : float
-        Distance B between the track centre lines [m], > 0.
-    cg_offset_x : float
-        Longitudinal CG offset e_x from the geometric centre [m] (any sign).
-    cg_offset_y : float
-        Lateral CG offset e_y from the geometric centre [m] (any sign).
+        Distance B between the track centre lines [m].
+    cg_offset_x, cg_offset_y : float
+        Longitudinal and lateral CG offsets e_x, e_y from the geometric centre [m] (any sign).
     rear_pin_offset : float
         Distance e_r of the rear pin ("doughnut") behind the centre [m],
         in [0, ``body_length``/2].
     body_length : float
-        Footprint length for clearance checks [m], > 0.
+        Footprint length for clearance checks [m].
     body_width : float
-        Footprint width for clearance checks [m], > 0.
+        Footprint width for clearance checks [m], >= ``tread + track_width``.
     """
 
-    mass: float = _param("kg", "pos")
-    yaw_inertia: float = _param("kg m^2", "pos")
-    track_length: float = _param("m", "pos")
-    track_width: float = _param("m", "pos")
-    tread: float = _param("m", "pos")
-    cg_offset_x: float = _param("m", "real")
-    cg_offset_y: float = _param("m", "real")
-    rear_pin_offset: float = _param("m", "nonneg")
-    body_length: float = _param("m", "pos")
-    body_width: float = _param("m", "pos")
+    mass: float = quantity("kg", "mass m", ge=10.0, le=1e6, usual=(1e3, 2e5))
+    yaw_inertia: float = quantity("kg m^2", "yaw moment of inertia I about the CG",
+                                  ge=1.0, le=1e8, usual=(1e3, 1e7))
+    track_length: float = quantity("m", "ground contact length l of each track",
+                                   ge=0.1, le=30.0, usual=(1.0, 10.0))
+    track_width: float = quantity("m", "track width w", ge=0.01, le=5.0, usual=(0.1, 1.5))
+    tread: float = quantity("m", "distance B between the track centre lines",
+                            ge=0.1, le=10.0, usual=(1.0, 5.0))
+    cg_offset_x: float = quantity("m", "longitudinal CG offset e_x from the geometric centre",
+                                  ge=-10.0, le=10.0, usual=(-1.0, 1.0))
+    cg_offset_y: float = quantity("m", "lateral CG offset e_y from the geometric centre",
+                                  ge=-5.0, le=5.0, usual=(-0.5, 0.5))
+    rear_pin_offset: float = quantity("m", "distance e_r of the rear pin behind the centre",
+                                      ge=0.0, le=20.0)
+    body_length: float = quantity("m", "footprint length (clearance)", ge=0.5, le=40.0,
+                                  usual=(3.0, 20.0))
+    body_width: float = quantity("m", "footprint width (clearance)", ge=0.2, le=10.0,
+                                 usual=(1.5, 5.0))
 
-    def __post_init__(self) -> None:
-        self._validate_fields()
+    @model_validator(mode="after")
+    def _geometry(self) -> MBCParams:
         if self.track_width >= self.tread:
-            self._fail(("track_width", "tread"),
-                       f"tracks overlap: track_width {self.track_width:g} m must be < "
-                       f"tread {self.tread:g} m")
+            raise RuleError(("track_width", "tread"),
+                            f"tracks overlap: track_width {self.track_width:g} m must be < "
+                            f"tread {self.tread:g} m")
+        if self.body_width < self.tread + self.track_width:
+            raise RuleError(("body_width", "tread", "track_width"),
+                            f"the body is narrower than its tracks: body_width "
+                            f"{self.body_width:g} m must be >= tread + track_width = "
+                            f"{self.tread + self.track_width:g} m")
         if self.track_length > self.body_length:
-            self._fail(("track_length", "body_length"),
-                       f"track_length {self.track_length:g} m must be <= "
-                       f"body_length {self.body_length:g} m")
+            raise RuleError(("track_length", "body_length"),
+                            f"track_length {self.track_length:g} m must be <= "
+                            f"body_length {self.body_length:g} m")
         if self.rear_pin_offset > self.body_length / 2:
-            self._fail(("rear_pin_offset", "body_length"),
-                       f"rear pin beyond the body: rear_pin_offset {self.rear_pin_offset:g} m "
-                       f"must be <= body_length/2 = {self.body_length / 2:g} m")
+            raise RuleError(("rear_pin_offset", "body_length"),
+                            f"rear pin beyond the body: rear_pin_offset "
+                            f"{self.rear_pin_offset:g} m must be <= body_length/2 = "
+                            f"{self.body_length / 2:g} m")
+        return self
 
 
-@dataclass(frozen=True)
-class PigParams(_Params):
+@declared
+class PigParams(_Table):
     """Piggyback bridge conveyor: rigid bar from the rear pin of MBC i to the dolly of MBC i+1.
 
     Attributes
     ----------
     mass : float
-        Mass [kg], > 0 (centre of mass at the midpoint).
+        Mass [kg] (centre of mass at the midpoint).
     yaw_inertia : float
-        Yaw moment of inertia about its centre [kg m^2], > 0.
+        Yaw moment of inertia about its centre [kg m^2].
     length : float
-        Pin-to-dolly length L [m], > 0.
+        Pin-to-dolly length L [m].
     width : float
-        Width for clearance checks [m], > 0.
+        Width for clearance checks [m].
     """
 
-    mass: float = _param("kg", "pos")
-    yaw_inertia: float = _param("kg m^2", "pos")
-    length: float = _param("m", "pos")
-    width: float = _param("m", "pos")
+    mass: float = quantity("kg", "mass (centre of mass at the midpoint)", ge=1.0, le=1e6,
+                           usual=(100.0, 1e5))
+    yaw_inertia: float = quantity("kg m^2", "yaw moment of inertia about its centre",
+                                  ge=0.1, le=1e8, usual=(100.0, 1e7))
+    length: float = quantity("m", "pin-to-dolly length L", ge=0.5, le=60.0, usual=(3.0, 25.0))
+    width: float = quantity("m", "width (clearance)", ge=0.05, le=5.0, usual=(0.3, 3.0))
 
-    def __post_init__(self) -> None:
-        self._validate_fields()
 
-
-@dataclass(frozen=True)
-class DollyParams(_Params):
+@declared
+class DollyParams(_Table):
     """Dolly sliding along the axis of an MBC, and its end-zone friction (sec. 4.4).
 
     Attributes
     ----------
     mass : float
-        Mass [kg], > 0.
+        Mass [kg].
     yaw_inertia : float
-        Yaw moment of inertia [kg m^2], > 0.
+        Yaw moment of inertia [kg m^2].
     travel_min, travel_max : float
         Travel limits of the dolly position e_D ahead of the MBC centre [m],
         ``travel_min < travel_max`` (both within the body, checked by :class:`ModelParams`).
     friction : float
-        Sliding friction coefficient mu away from the limits [-], >= 0.
+        Sliding friction coefficient mu away from the limits [-].
     end_zone_width : float
         Width of the zone at each travel limit in which friction rises [m],
-        ``0 < end_zone_width < (travel_max - travel_min) / 2``.
+        ``< (travel_max - travel_min) / 2``.
     end_zone_friction : float
         Peak friction coefficient at a travel limit [-], >= ``friction``.
     """
 
-    mass: float = _param("kg", "pos")
-    yaw_inertia: float = _param("kg m^2", "pos")
-    travel_min: float = _param("m", "real")
-    travel_max: float = _param("m", "real")
-    friction: float = _param("-", "nonneg")
-    end_zone_width: float = _param("m", "pos")
-    end_zone_friction: float = _param("-", "nonneg")
+    mass: float = quantity("kg", "mass", ge=0.1, le=1e5, usual=(10.0, 1e4))
+    yaw_inertia: float = quantity("kg m^2", "yaw moment of inertia", ge=1e-3, le=1e6,
+                                  usual=(1.0, 1e4))
+    travel_min: float = quantity("m", "rear travel limit of e_D (ahead of the MBC centre)",
+                                 ge=-20.0, le=20.0)
+    travel_max: float = quantity("m", "front travel limit of e_D (ahead of the MBC centre)",
+                                 ge=-20.0, le=20.0)
+    friction: float = quantity("-", "sliding friction coefficient mu away from the limits",
+                               ge=0.0, le=2.0, usual=(0.0, 0.5))
+    end_zone_width: float = quantity("m", "width of the end zone at each travel limit "
+                                          "(sec. 4.4)", ge=1e-3, le=10.0)
+    end_zone_friction: float = quantity("-", "peak friction coefficient at a travel limit",
+                                        ge=0.0, le=20.0)
 
-    def __post_init__(self) -> None:
-        self._validate_fields()
+    @model_validator(mode="after")
+    def _travel(self) -> DollyParams:
         if self.travel_min >= self.travel_max:
-            self._fail(("travel_min", "travel_max"),
-                       f"travel range is empty: travel_min {self.travel_min:g} m must be < "
-                       f"travel_max {self.travel_max:g} m")
+            raise RuleError(("travel_min", "travel_max"),
+                            f"travel range is empty: travel_min {self.travel_min:g} m must be < "
+                            f"travel_max {self.travel_max:g} m")
         half_range = (self.travel_max - self.travel_min) / 2
         if self.end_zone_width >= half_range:
-            self._fail("end_zone_width",
-                       f"end zones overlap: end_zone_width {self.end_zone_width:g} m must be < "
-                       f"half the travel range {half_range:g} m")
+            raise RuleError("end_zone_width",
+                            f"end zones overlap: end_zone_width {self.end_zone_width:g} m must "
+                            f"be < half the travel range {half_range:g} m")
         if self.end_zone_friction < self.friction:
-            self._fail(("end_zone_friction", "friction"),
-                       f"end_zone_friction {self.end_zone_friction:g} [-] must be >= "
-                       f"friction {self.friction:g} [-] (friction rises towards the limits)")
+            raise RuleError(("end_zone_friction", "friction"),
+                            f"end_zone_friction {self.end_zone_friction:g} [-] must be >= "
+                            f"friction {self.friction:g} [-] (friction rises towards the "
+                            f"limits)")
+        return self
 
 
-@dataclass(frozen=True)
-class SmoothingParams(_Params):
+@declared
+class SmoothingParams(_Table):
     """Scales of the smooth sign/abs approximations (see ``smooth.py``).
 
     Attributes
     ----------
     velocity : float
         Velocity scale of the smoothed sliding directions of the tracks on the floor
-        (traction, resistances) [m/s], > 0.
+        (traction, resistances) [m/s].
     force : float
-        Force scale of smoothed normal-force signs/magnitudes [N], > 0.
+        Force scale of smoothed normal-force signs/magnitudes [N].
     dolly_velocity : float
-        Velocity scale of the smoothed sliding direction of the dollies on their MBCs [m/s],
-        > 0. A smoothed Coulomb friction acts below this speed like a viscous damper, so a
+        Velocity scale of the smoothed sliding direction of the dollies on their MBCs [m/s].
+        A smoothed Coulomb friction acts below this speed like a viscous damper, so a
         dolly under a force below its Coulomb capacity creeps at about
         ``dolly_velocity * force / capacity``; this scale is therefore much smaller than the
-        track one (an extension of the DESIGN.md schema, see README).
+        track one (an extension of the DESIGN.md schema, see README; default 1e-4 m/s).
     """
 
-    velocity: float = _param("m/s", "pos")
-    force: float = _param("N", "pos")
-    dolly_velocity: float = _param("m/s", "pos")
+    velocity: float = quantity("m/s", "velocity scale of the smoothed track sliding "
+                                      "directions", ge=1e-6, le=1.0, usual=(1e-4, 0.1))
+    force: float = quantity("N", "force scale of the smoothed normal-force signs",
+                            ge=1e-3, le=1e5, usual=(1.0, 1e4))
+    dolly_velocity: float = quantity("m/s", "velocity scale of the smoothed dolly sliding "
+                                            "direction", ge=1e-7, le=1.0, usual=(1e-6, 0.5),
+                                     added=1e-4)
 
-    def __post_init__(self) -> None:
-        self._validate_fields()
+
+MAX_MBC = 20
+"""Most MBCs in a train (a limit that keeps the symbolic model and its solvers within memory
+and time; commercial systems have up to about six)."""
 
 
-@dataclass(frozen=True)
+@declared
 class ModelParams:
     """All parameters of a CHS train on one floor.
 
@@ -376,7 +314,7 @@ class ModelParams:
     name : str
         Human-readable model name.
     n_mbc : int
-        Number of MBCs N, >= 1.
+        Number of MBCs N, in 1..:data:`MAX_MBC`.
     tail : bool
         True if the last pig (pig N) rides a dolly on the fixed belt tailpiece.
     terrain : TerrainParams
@@ -394,62 +332,45 @@ class ModelParams:
         and not part of :meth:`to_dict`.
     """
 
-    name: str
-    n_mbc: int
-    tail: bool
-    terrain: TerrainParams
-    mbcs: tuple[MBCParams, ...]
-    pig: PigParams
-    dolly: DollyParams
-    smoothing: SmoothingParams
-    source: str = field(default="", compare=False)
+    name: str = option("human-readable model name")
+    n_mbc: int = integer("number of MBCs N", ge=1, le=MAX_MBC)
+    tail: bool = option("true: the last pig rides a dolly on a fixed belt tailpiece")
+    terrain: TerrainParams = table("floor parameters")
+    mbcs: tuple[MBCParams, ...] = table("one MBC per entry, in train order")
+    pig: PigParams = table("pig parameters (all pigs equal)")
+    dolly: DollyParams = table("dolly parameters (all dollies equal)")
+    smoothing: SmoothingParams = table("smoothing scales")
+    source: str = dataclasses.field(default="", compare=False)
 
-    def __post_init__(self) -> None:
-        fail = self._fail
-        if not isinstance(self.name, str):
-            fail("name", f"must be a string, got {type(self.name).__name__}")
-        if isinstance(self.n_mbc, bool) or not isinstance(self.n_mbc, numbers.Integral):
-            fail("n_mbc", f"must be an integer [-], got {type(self.n_mbc).__name__} "
-                          f"{_fmt(self.n_mbc)}")
-        object.__setattr__(self, "n_mbc", int(self.n_mbc))
-        if self.n_mbc < 1:
-            fail("n_mbc", f"must be >= 1 [-], got {self.n_mbc}")
-        if not isinstance(self.tail, bool):
-            fail("tail", f"must be a boolean, got {type(self.tail).__name__}")
-        for name, cls in (("terrain", TerrainParams), ("pig", PigParams),
-                          ("dolly", DollyParams), ("smoothing", SmoothingParams)):
-            if not isinstance(getattr(self, name), cls):
-                fail(name, f"must be a {cls.__name__}, got {type(getattr(self, name)).__name__}")
-        if not isinstance(self.source, str):
-            fail("source", f"must be a string, got {type(self.source).__name__}")
-        mbcs = tuple(self.mbcs)
-        object.__setattr__(self, "mbcs", mbcs)
-        if len(mbcs) != self.n_mbc or not all(isinstance(m, MBCParams) for m in mbcs):
-            fail("mbcs", f"must be {self.n_mbc} MBCParams (one per MBC), got {len(mbcs)} items")
-
-        dolly = self.dolly
+    @model_validator(mode="after")
+    def _train(self) -> ModelParams:
+        mbcs, dolly = self.mbcs, self.dolly
+        if len(mbcs) != self.n_mbc:
+            raise RuleError("mbcs", f"must be {self.n_mbc} MBCParams (one per MBC), got "
+                                    f"{len(mbcs)} items")
         for k, mbc in enumerate(mbcs, start=1):
             half = mbc.body_length / 2
             if dolly.travel_max > half:
-                fail(("dolly.travel_max", "mbc.body_length"),
-                     f"dolly beyond the body of MBC {k}: travel_max {dolly.travel_max:g} m must "
-                     f"be <= body_length/2 = {half:g} m")
+                raise RuleError(("dolly.travel_max", "mbc.body_length"),
+                                f"dolly beyond the body of MBC {k}: travel_max "
+                                f"{dolly.travel_max:g} m must be <= body_length/2 = {half:g} m")
             if dolly.travel_min < -half:
-                fail(("dolly.travel_min", "mbc.body_length"),
-                     f"dolly beyond the body of MBC {k}: travel_min {dolly.travel_min:g} m must "
-                     f"be >= -body_length/2 = {-half:g} m")
+                raise RuleError(("dolly.travel_min", "mbc.body_length"),
+                                f"dolly beyond the body of MBC {k}: travel_min "
+                                f"{dolly.travel_min:g} m must be >= -body_length/2 = "
+                                f"{-half:g} m")
         for k in range(self.n_mbc - 1):
             front, rear = mbcs[k], mbcs[k + 1]
             gap = front.rear_pin_offset + self.pig.length + dolly.travel_min
             needed = (front.body_length + rear.body_length) / 2
             if gap < needed:
-                fail(("pig.length", "mbc.rear_pin_offset", "dolly.travel_min", "mbc.body_length"),
-                     f"pig cannot reach: with the dolly at travel_min, MBC {k + 1} and MBC {k + 2} "
-                     f"overlap (centre distance rear_pin_offset + pig.length + travel_min = "
-                     f"{gap:g} m < {needed:g} m, the mean body length)")
-
-    def _fail(self, key: str | tuple[str, ...], detail: str) -> None:
-        raise ParameterError("ModelParams", key, detail)
+                raise RuleError(("pig.length", "mbc.rear_pin_offset", "dolly.travel_min",
+                                 "mbc.body_length"),
+                                f"pig cannot reach: with the dolly at travel_min, MBC {k + 1} "
+                                f"and MBC {k + 2} overlap (centre distance rear_pin_offset + "
+                                f"pig.length + travel_min = {gap:g} m < {needed:g} m, the mean "
+                                f"body length)")
+        return self
 
     @property
     def n_pig(self) -> int:

@@ -48,16 +48,24 @@ import dataclasses
 import math
 import numbers
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
+import pydantic
 
+from chs_ocp.config.declare import (
+    RuleError,
+    declared,
+    fields_of,
+    integer,
+    problem_of,
+    quantity,
+    unit_of,
+)
 from chs_ocp.config.errors import InputFileError
-from chs_ocp.config.params import ParameterError
 from chs_ocp.mine.path import Path, Straight, Turn
 
-__all__ = ["MineError", "MineLayout", "layout_from_dict", "path_entry_to_crosscut"]
+__all__ = ["MineError", "MineLayout", "MineTable", "layout_from_dict", "path_entry_to_crosscut"]
 
 
 class MineError(InputFileError):
@@ -69,71 +77,42 @@ class MineError(InputFileError):
     """
 
 
-_UNITS = {
-    "entry_width": "m",
-    "crosscut_width": "m",
-    "pillar_length": "m",
-    "pillar_width": "m",
-    "crosscut_angle_deg": "deg",
-    "n_entries": "-",
-    "n_crosscuts": "-",
-}
-_COUNTS = {"n_entries": 2, "n_crosscuts": 1}  # integer fields and their minimum
-
-
-@dataclass(frozen=True)
+@declared
 class MineLayout:
-    """A room-and-pillar panel (conventions in the module docstring).
+    """A room-and-pillar panel (conventions in :mod:`chs_ocp.mine.layout`).
 
     Attributes
     ----------
     entry_width : float
-        Width of every entry [m], > 0 (typically 5.5-6.1 m).
+        Width of every entry [m] (a roof-control plan allows at most 20 ft = 6.1 m).
     crosscut_width : float
-        Width of every crosscut, perpendicular to it [m], > 0.
+        Width of every crosscut, perpendicular to it [m].
     pillar_length : float
-        Rib length of a pillar along the entries [m], > 0.
+        Rib length of a pillar along the entries [m].
     pillar_width : float
-        Pillar width across the entries (between its two entry ribs) [m], > 0.
+        Pillar width across the entries (between its two entry ribs) [m].
     crosscut_angle_deg : float
         Angle from the entry direction (+x) to the crosscut direction [deg], in (0, 180);
-        90 (square pillars) or 60 (parallelograms) in practice.
+        45-90 (square pillars or parallelograms) in practice.
     n_entries : int
-        Number of parallel entries, >= 2.
+        Number of parallel entries.
     n_crosscuts : int
-        Number of crosscuts, >= 1.
+        Number of crosscuts.
     """
 
-    entry_width: float = 6.0
-    crosscut_width: float = 6.0
-    pillar_length: float = 24.0
-    pillar_width: float = 18.0
-    crosscut_angle_deg: float = 90.0
-    n_entries: int = 3
-    n_crosscuts: int = 3
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value, unit = getattr(self, f.name), _UNITS[f.name]
-            if f.name in _COUNTS:
-                if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-                    self._fail(f.name, f"must be an integer [{unit}], got {value!r}")
-                if value < _COUNTS[f.name]:
-                    self._fail(f.name, f"must be >= {_COUNTS[f.name]} [{unit}], got {value}")
-                object.__setattr__(self, f.name, int(value))
-                continue
-            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (
-                    math.isfinite(value)):
-                self._fail(f.name, f"must be a finite number [{unit}], got {value!r}")
-            object.__setattr__(self, f.name, float(value))
-            if f.name == "crosscut_angle_deg":
-                if not 0.0 < value < 180.0:
-                    self._fail(f.name, f"must be in (0, 180) [{unit}], got {value:g}")
-            elif value <= 0.0:
-                self._fail(f.name, f"must be > 0 [{unit}], got {value:g}")
-
-    def _fail(self, name: str, detail: str) -> None:
-        raise ParameterError("MineLayout", name, detail)
+    entry_width: float = quantity("m", "width of every entry", default=6.0, ge=1.0, le=50.0,
+                                  usual=(3.0, 12.0))
+    crosscut_width: float = quantity("m", "width of every crosscut, perpendicular to it",
+                                     default=6.0, ge=1.0, le=50.0, usual=(3.0, 12.0))
+    pillar_length: float = quantity("m", "rib length of a pillar along the entries",
+                                    default=24.0, ge=1.0, le=500.0, usual=(5.0, 100.0))
+    pillar_width: float = quantity("m", "pillar width across the entries", default=18.0,
+                                   ge=1.0, le=500.0, usual=(5.0, 100.0))
+    crosscut_angle_deg: float = quantity("deg", "angle from the entry direction to the "
+                                                "crosscut direction", default=90.0, gt=0.0,
+                                         lt=180.0, usual=(30.0, 150.0))
+    n_entries: int = integer("number of parallel entries", default=3, ge=2, le=50)
+    n_crosscuts: int = integer("number of crosscuts", default=3, ge=1, le=200)
 
     @property
     def crosscut_angle(self) -> float:
@@ -237,6 +216,20 @@ class MineLayout:
         return dataclasses.asdict(self)
 
 
+def _every_key(data: Any) -> Any:
+    """A mine in a file is measured, not defaulted: every key is required there."""
+    if not isinstance(data, Mapping) or set(data) - set(fields_of(MineLayout)):
+        return data  # not a table, or unknown keys: reported first by the validation
+    missing = [k for k in fields_of(MineLayout) if k not in data]
+    if missing:
+        raise RuleError(missing[0], f"missing required key{unit_of(MineLayout, missing[0])}")
+    return data
+
+
+MineTable = Annotated[MineLayout, pydantic.BeforeValidator(_every_key)]
+"""A ``[mine]`` table of a file: :class:`MineLayout` with every key given."""
+
+
 def layout_from_dict(data: Mapping[str, Any], source: str = "<dict>",
                      prefix: str = "mine") -> MineLayout:
     """Build a :class:`MineLayout` from a ``[mine]`` table.
@@ -262,20 +255,11 @@ def layout_from_dict(data: Mapping[str, Any], source: str = "<dict>",
         Not a table, an unknown or missing key, or an invalid value; names ``source`` and the
         key, e.g. ``"problems/x.toml: key 'mine.entry_width': must be > 0 [m], got -1"``.
     """
-    if not isinstance(data, Mapping):
-        raise MineError(source, prefix, f"must be a table, got {type(data).__name__}")
-    known = tuple(_UNITS)
-    for key in data:
-        if key not in known:
-            raise MineError(source, f"{prefix}.{key}",
-                            f"unknown key (known: {', '.join(known)})")
-    for key in known:
-        if key not in data:
-            raise MineError(source, f"{prefix}.{key}", f"missing required key [{_UNITS[key]}]")
     try:
-        return MineLayout(**data)
-    except ParameterError as exc:
-        raise MineError(source, f"{prefix}.{exc.fields[0]}", exc.detail) from exc
+        return pydantic.TypeAdapter(MineTable).validate_python(data)
+    except pydantic.ValidationError as exc:
+        problem = problem_of(exc, MineLayout, prefix)
+        raise MineError(source, problem.keys[0], problem.detail) from None
 
 
 def path_entry_to_crosscut(
