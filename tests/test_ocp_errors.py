@@ -4,9 +4,10 @@
 
 The README promises that a bad scenario value is reported in one line naming its key, without a
 traceback, and that ``chs-ocp optimize`` then exits 2 (bad input) before any computation. The
-table's keys are those of the reader (``chs_ocp.runs.ocp``); the parametrization below must
-cover every one of them (checked by :func:`test_every_ocp_key_has_a_bad_value_case`), so that a
-key added to the reader without a validation test fails the suite.
+table's keys are those of its declaration (``chs_ocp.ocp.options.OcpOptions``); the
+parametrization below must cover every one of them (checked by
+:func:`test_every_ocp_key_has_a_bad_value_case`), so that a key added to the declaration without
+a validation test fails the suite.
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ import numpy as np
 import pytest
 
 from chs_ocp.cli import EXIT_BAD_INPUT, EXIT_FAILED, main
+from chs_ocp.config.declare import fields_of
 from chs_ocp.mine.clearance import exact_clearances
-from chs_ocp.runs.ocp import _DEFAULTS as OCP_KEYS
+from chs_ocp.ocp.options import OcpOptions
 from chs_ocp.runs.scenario import load_scenario
 from chs_ocp.sim.results import load_result
 
@@ -82,8 +84,8 @@ def assert_one_line_naming(err: str, key: str) -> None:
 
 
 def test_every_ocp_key_has_a_bad_value_case():
-    """The parametrization covers exactly the keys the reader knows."""
-    assert set(BAD_VALUES) == set(OCP_KEYS)
+    """The parametrization covers exactly the keys the declaration knows."""
+    assert set(BAD_VALUES) == set(fields_of(OcpOptions))
 
 
 @pytest.mark.parametrize("key", sorted(BAD_VALUES))

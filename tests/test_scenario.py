@@ -226,15 +226,16 @@ transition_length = 4.0
 speed = 0.5
 radius = 25
 [ocp]
-horizon = 40
-[ocp.weights]
-time = 1.0
+problem = "straight_run"
+distance = 25
 """
     s = load_scenario(write(tmp_path, text))
     x, y, heading, _ = s.path.point(s.path.length)
     assert heading == pytest.approx(0.0, abs=1e-12) and x > 12.0 and y > 30.0
     assert (s.linearize.speed, s.linearize.radius, s.linearize.dt) == (0.5, 25.0, 0.05)
-    assert s.ocp == {"horizon": 40, "weights": {"time": 1.0}}
+    assert (s.ocp.problem, s.ocp.distance, s.ocp.intervals) == ("straight_run", 25.0, 60)
+    with pytest.raises(ScenarioError, match=r"key 'ocp\.horizon': unknown key"):
+        load_scenario(write(tmp_path, text.replace("distance = 25", "horizon = 40")))
     inf = load_scenario(write(tmp_path, text), {"linearize.radius": "inf"})
     assert inf.linearize.radius == float("inf") and inf.to_dict()["linearize"]["radius"] == "inf"
 

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
+from chs_ocp.config.declare import declared, integer, quantity
 from chs_ocp.control.pathfollow import run_closed_loop
 from chs_ocp.mine.clearance import exact_clearances
 from chs_ocp.mine.layout import MineLayout
@@ -26,9 +26,10 @@ from chs_ocp.sim.results import Result
 __all__ = ["NoiseSpec", "NoisySensor", "run_nmpc"]
 
 
-@dataclass(frozen=True)
+@declared
 class NoiseSpec:
-    """Standard deviations of the measurement noise (white, Gaussian, per period).
+    """Standard deviations of the measurement noise (white, Gaussian, per period);
+    ``[mpc.noise]`` of a scenario.
 
     Attributes
     ----------
@@ -42,16 +43,13 @@ class NoiseSpec:
         Seed of the generator.
     """
 
-    position: float = 0.0
-    heading_deg: float = 0.0
-    velocity: float = 0.0
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        for name in ("position", "heading_deg", "velocity"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"NoiseSpec.{name} must be a finite number >= 0, got {value!r}")
+    position: float = quantity("m", "standard deviation of the measured positions",
+                               default=0.0, ge=0.0, le=10.0, usual=(0.0, 0.5))
+    heading_deg: float = quantity("deg", "standard deviation of the measured headings",
+                                  default=0.0, ge=0.0, le=90.0, usual=(0.0, 5.0))
+    velocity: float = quantity("m/s", "standard deviation of the measured velocities",
+                               default=0.0, ge=0.0, le=5.0, usual=(0.0, 0.5))
+    seed: int = integer("seed of the noise generator", default=0, ge=0, le=2**32 - 1)
 
     def sigma(self, n_mbc: int) -> np.ndarray:
         """Standard deviation of every state component (6N,)."""

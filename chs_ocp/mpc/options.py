@@ -12,16 +12,19 @@ from __future__ import annotations
 import math
 import shutil
 import warnings
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import StrEnum
+from typing import Literal, Self
 
 import numpy as np
+from pydantic import model_validator
 
+from chs_ocp.config.declare import RuleError, choice, declared, integer, option, quantity, table
 from chs_ocp.mpc.program import MPCWeights
 
-__all__ = ["MPCOptions", "MPCStructure", "StepRecord", "accepted", "compile_options",
-           "solver_options"]
+__all__ = ["PREDICTION_MAX", "SPEED_MAX", "MPCOptions", "MPCStructure", "StepRecord",
+           "accepted", "compile_options", "solver_options"]
+
 
 class MPCStructure(StrEnum):
     """Who optimizes what."""
@@ -30,21 +33,27 @@ class MPCStructure(StrEnum):
     DECENTRALIZED = "decentralized"
 
 
-_SOLVERS = ("ipopt", "sqp")
-_QP_SOLVERS = ("osqp", "qpoases", "qrqp")
-_COMPILE = ("auto", "jit", "none")
+SPEED_MAX = 5.0
+"""Largest speed of a crawler train [m/s] (18 km/h): reference speeds and track-speed
+limits."""
+
+PREDICTION_MAX = 120.0
+"""Longest prediction, ``horizon * period`` [s] (the kinematics are identified at one
+operating point; a longer look ahead only costs time)."""
 
 
-@dataclass(frozen=True)
+@declared
 class MPCOptions:
-    """Options of :class:`NMPC`.
+    """Options of :class:`NMPC` (a declaration: a bad value raises a
+    :class:`chs_ocp.config.declare.ParameterError` naming ``MPCOptions.<field>``).
 
     Attributes
     ----------
     period : float
         Control period ``T_s`` [s].
     horizon : int
-        Prediction horizon in periods ``K`` (``K T_s`` seconds).
+        Prediction horizon in periods ``K`` (``K T_s`` seconds, at most
+        :data:`PREDICTION_MAX`).
     speed : float
         Reference speed along the path [m/s].
     track_speed_max : float
@@ -60,8 +69,8 @@ class MPCOptions:
         Nearest obstacles per body and node with a clearance constraint.
     obstacle_distance : float
         Obstacles farther than this from the path are left out altogether [m].
-    structure : MPCStructure or str
-        ``"centralized"`` or ``"decentralized"``.
+    structure : MPCStructure
+        ``"centralized"`` or ``"decentralized"`` (a string is converted).
     solver : str
         ``"ipopt"`` or ``"sqp"``.
     qp_solver : str
@@ -80,62 +89,51 @@ class MPCOptions:
         Turn radius at which the prediction kinematics are identified [m].
     """
 
-    period: float = 0.2
-    horizon: int = 20
-    speed: float = 0.5
-    track_speed_max: float = 1.0
-    track_accel_max: float = 0.5
-    margin: float = 0.1
-    dolly_margin: float | None = None
-    n_planes: int = 2
-    obstacle_distance: float = 20.0
-    structure: MPCStructure | str = MPCStructure.CENTRALIZED
-    solver: str = "ipopt"
-    qp_solver: str = "osqp"
-    rti: bool = False
-    max_iter: int = 50
-    soft: bool = True
-    compile: str = "none"
-    weights: MPCWeights = field(default_factory=MPCWeights)
-    design_radius: float = 10.0
+    period: float = quantity("s", "control period T_s", default=0.2, ge=0.01, le=10.0,
+                             usual=(0.05, 1.0))
+    horizon: int = integer("prediction horizon K [periods]", default=20, ge=1, le=500)
+    speed: float = quantity("m/s", "reference speed along the path", default=0.5, gt=0.0,
+                            le=SPEED_MAX, usual=(0.05, 2.0))
+    track_speed_max: float = quantity("m/s", "limit of the track speeds |VtR|, |VtL|",
+                                      default=1.0, gt=0.0, le=SPEED_MAX, usual=(0.1, 2.0))
+    track_accel_max: float = quantity("m/s^2", "rate limit of the track speeds", default=0.5,
+                                      gt=0.0, le=10.0, usual=(0.01, 2.0))
+    margin: float = quantity("m", "clearance kept from the pillars", default=0.1, ge=0.0,
+                             le=5.0, usual=(0.0, 1.0))
+    dolly_margin: float | None = quantity("m", "distance kept from the dolly travel limits "
+                                               "(default: the end-zone width)", default=None,
+                                          ge=0.0, le=10.0, usual=(0.0, 2.0))
+    n_planes: int = integer("nearest obstacles per body with a clearance row", default=2,
+                            ge=1, le=20)
+    obstacle_distance: float = quantity("m", "obstacles farther from the path are ignored",
+                                        default=20.0, gt=0.0, le=1000.0, usual=(1.0, 100.0))
+    structure: MPCStructure = choice("centralized, or decentralized (one agent per MBC)",
+                                     default=MPCStructure.CENTRALIZED)
+    solver: Literal["ipopt", "sqp"] = choice("NLP solver (sqp: CasADi's sqpmethod)",
+                                             default="ipopt")
+    qp_solver: Literal["osqp", "qpoases", "qrqp"] = choice("QP solver of sqp and of the RTI",
+                                                           default="osqp")
+    rti: bool = option("real-time iteration: one SQP step per period", default=False)
+    max_iter: int = integer("iteration limit of a full solve", default=50, ge=1, le=10_000)
+    soft: bool = option("slack-softened dolly and clearance constraints", default=True)
+    compile: Literal["auto", "jit", "none"] = choice(
+        "JIT-compile with the system C compiler: auto (if there is one), jit (required) or "
+        "none", default="none")
+    weights: MPCWeights = table("cost weights", default_factory=MPCWeights)
+    design_radius: float = quantity("m", "turn radius of the kinematics' identification",
+                                    default=10.0, ge=0.5, le=1e4, usual=(2.0, 200.0))
+
+    @model_validator(mode="after")
+    def _prediction(self) -> Self:
+        if self.horizon * self.period > PREDICTION_MAX:
+            raise RuleError(("horizon", "period"),
+                            f"prediction too long: horizon * period = "
+                            f"{self.horizon * self.period:g} s > {PREDICTION_MAX:g} s")
+        return self
 
     def __post_init__(self) -> None:
-        for name in ("period", "speed", "track_speed_max", "track_accel_max",
-                     "obstacle_distance", "design_radius"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"MPCOptions.{name} must be a finite number > 0, got {value!r}")
-        for name in ("margin", "dolly_margin"):
-            value = getattr(self, name)
-            if value is not None and not (isinstance(value, int | float)
-                                          and math.isfinite(value) and value >= 0):
-                raise ValueError(f"MPCOptions.{name} must be a finite number >= 0 [m], "
-                                 f"got {value!r}")
-        for name in ("horizon", "n_planes", "max_iter"):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-                raise ValueError(f"MPCOptions.{name} must be an integer >= 1, got {value!r}")
-        for name in ("rti", "soft"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"MPCOptions.{name} must be True or False, "
-                                 f"got {getattr(self, name)!r}")
-        object.__setattr__(self, "structure",
-                           MPCStructure(_choice("structure", self.structure,
-                                                tuple(MPCStructure))))
-        _choice("solver", self.solver, _SOLVERS)
-        _choice("qp_solver", self.qp_solver, _QP_SOLVERS)
-        _choice("compile", self.compile, _COMPILE)
         if self.rti:  # the real-time iteration is an SQP step: say so in the options
             object.__setattr__(self, "solver", "sqp")
-        if not isinstance(self.weights, MPCWeights):
-            raise ValueError(f"MPCOptions.weights must be MPCWeights, got {self.weights!r}")
-
-
-def _choice(name: str, value: object, allowed: Sequence) -> object:
-    if value not in allowed:
-        raise ValueError(f"MPCOptions.{name} must be one of "
-                         f"{', '.join(map(str, allowed))}; got {value!r}")
-    return value
 
 
 @dataclass(frozen=True)

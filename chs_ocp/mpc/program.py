@@ -31,21 +31,28 @@ The slacks make every step feasible; ``soft = False`` fixes them at zero.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
 
+from chs_ocp.config.declare import declared, quantity
 from chs_ocp.mpc.kinematic_model import KinematicParams, geometry_function, kinematic_step
 from chs_ocp.physics.model import Model
 
 __all__ = ["MPCWeights", "NlpLayout", "Packer", "build_nlp", "relevant_links"]
 
 
-@dataclass(frozen=True)
+_WEIGHT_MAX = 1e8
+"""Largest cost weight (a weight is relative to the others: beyond this the program is badly
+scaled)."""
+
+
+@declared
 class MPCWeights:
-    """Weights of the NMPC cost (see the module docstring).
+    """Weights of the NMPC cost (see the module docstring); ``[mpc.weights]`` of a scenario.
+
+    Every weight is in ``[0, 1e8]`` (``terminal`` in ``[0, 1e4]``).
 
     Attributes
     ----------
@@ -61,21 +68,24 @@ class MPCWeights:
         Exact-penalty weights of the slacks [1/m, 1/m²].
     """
 
-    lateral: float = 20.0
-    heading: float = 20.0
-    progress: float = 2.0
-    track: float = 0.5
-    rate: float = 20.0
-    dolly: float = 1.0
-    terminal: float = 5.0
-    slack_linear: float = 1.0e3
-    slack_quadratic: float = 1.0e4
-
-    def __post_init__(self) -> None:
-        for name, value in vars(self).items():
-            if not (isinstance(value, int | float) and np.isfinite(value) and value >= 0.0):
-                raise ValueError(f"MPCWeights.{name} must be a finite number >= 0, "
-                                 f"got {value!r}")
+    lateral: float = quantity("1/m^2", "weight of the lateral path error", default=20.0,
+                              ge=0.0, le=_WEIGHT_MAX)
+    heading: float = quantity("1/rad^2", "weight of the heading error", default=20.0,
+                              ge=0.0, le=_WEIGHT_MAX)
+    progress: float = quantity("1/m^2", "weight of the along-track (progress) error",
+                               default=2.0, ge=0.0, le=_WEIGHT_MAX)
+    track: float = quantity("s^2/m^2", "weight of the track speeds' deviation from the "
+                                       "feed-forward", default=0.5, ge=0.0, le=_WEIGHT_MAX)
+    rate: float = quantity("s^2/m^2", "weight of the track speeds' change per period",
+                           default=20.0, ge=0.0, le=_WEIGHT_MAX)
+    dolly: float = quantity("1/m^2", "weight of the dolly offset from mid-travel", default=1.0,
+                            ge=0.0, le=_WEIGHT_MAX)
+    terminal: float = quantity("-", "factor on the path terms of the last node", default=5.0,
+                               ge=0.0, le=1e4, usual=(1.0, 100.0))
+    slack_linear: float = quantity("1/m", "linear exact-penalty weight of the slacks",
+                                   default=1.0e3, ge=0.0, le=_WEIGHT_MAX)
+    slack_quadratic: float = quantity("1/m^2", "quadratic penalty weight of the slacks",
+                                      default=1.0e4, ge=0.0, le=_WEIGHT_MAX)
 
 
 class Packer:

@@ -1,46 +1,15 @@
-"""Trajectory optimization from a scenario file: the ``[ocp]`` table and ``run_ocp``.
+"""Trajectory optimization from a scenario file: ``run_ocp`` of its ``[ocp]`` table.
 
-Schema of ``[ocp]`` (SI units; every key optional unless marked)::
-
-    [ocp]
-    problem = "turn"            # required: "turn" | "straight_run" | "tracking"
-    transcription = "collocation"   # or "multiple_shooting"
-    intervals = 60              # control intervals
-    degree = 3                  # collocation: polynomial degree
-    implicit = false            # collocation: the chain's free-body equations as constraints
-                                # (DAE form, chs_ocp.ocp.transcription; much cheaper for trains)
-    substeps = 20               # multiple shooting: integrator steps per interval
-    integrator = "rk"           # multiple shooting: "rk" | "collocation"
-    solver = "ipopt"            # or "fatrop"
-    hessian = "exact"           # IPOPT: or "limited-memory" (L-BFGS;
-    chs_ocp.ocp.problem.SolverOptions)
-    warm_start = "pursuit"      # turn, tracking: or "nmpc" (the closed-loop NMPC at `speed`,
-                                # chs_ocp.mpc.controller: keeps the dollies and bodies within
-                                # limits)
-    max_iter = 1000
-    track_speed_max = 1.0       # [m/s]
-    track_accel_max = 0.5       # [m/s^2]
-    margin = 0.1                # turn: clearance to the pillar ribs [m]
-    dolly_margin = 0.0          # distance of the dollies from their travel limits [m]
-    s_exit = 75.0               # turn: start of the exit straight [m] (default: end of turn)
-    lateral_tol = 0.5           # turn: final lateral offset [m]
-    heading_tol_deg = 5.0       # turn: final heading error [deg]
-    speed = 0.5                 # turn: warm-start pure-pursuit speed; tracking: the speed
-    distance = 20.0             # straight_run: distance [m]
-    duration = 60.0             # tracking: final time [s]
-    lookahead = 4.0             # warm start: pure-pursuit lookahead [m]
-    resimulate = true           # replay the optimal track speeds on the scenario's model
-    [ocp.optimizer_overrides]   # model overrides of the optimizer's model only (dotted keys,
-                                # quoted or as nested tables, as [model_overrides])
-    "smoothing.dolly_velocity" = 0.1
+The ``[ocp]`` table (its keys, defaults and ranges) is declared by
+:class:`chs_ocp.ocp.options.OcpOptions` and validated when the scenario is loaded
+(:attr:`chs_ocp.runs.scenario.Scenario.ocp`); this module checks what the table needs of the
+rest of the scenario and runs the optimization.
 
 The turn and tracking problems need a ``[path]`` (and the turn a ``[mine]``); the train starts
 as ``[initial]`` places it. The turn and tracking problems are warm-started from a simulation
-of the pure-pursuit follower (:mod:`chs_ocp.control.guidance`) along the path, or with ``warm_start
-=
-"nmpc"`` of the closed-loop NMPC (:mod:`chs_ocp.mpc.controller`, at ``speed``, designed for the
-path's
-tightest turn), cut when every MBC has passed ``s_exit`` (turn).
+of the pure-pursuit follower (:mod:`chs_ocp.control.guidance`) along the path, or with
+``warm_start = "nmpc"`` of the closed-loop NMPC (:mod:`chs_ocp.mpc.controller`, at ``speed``,
+designed for the path's tightest turn), cut when every MBC has passed ``s_exit`` (turn).
 
 ``optimizer_overrides`` let the optimizer work on a smoother model than the scenario's (e.g. a
 larger dolly friction smoothing, whose default makes the dollies a stiff damper); the scenario's
@@ -51,16 +20,15 @@ it (:func:`chs_ocp.ocp.problem.replay`) and the agreement is reported in the met
 
 from __future__ import annotations
 
-import math
+import dataclasses
 import os
 import re
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from chs_ocp.config.declare import fields_of
 from chs_ocp.control.guidance import PurePursuit, PursuitOptions
 from chs_ocp.control.pathfollow import track
 from chs_ocp.mine.clearance import clearance_names, exact_clearances
@@ -68,104 +36,38 @@ from chs_ocp.mine.layout import MineLayout
 from chs_ocp.mpc.closedloop import run_nmpc
 from chs_ocp.mpc.controller import NMPC
 from chs_ocp.mpc.options import MPCOptions
+from chs_ocp.ocp.options import OcpOptions
 from chs_ocp.ocp.problem import OCP, Guess, SolverOptions, TrackLimits, replay, solve
 from chs_ocp.ocp.problems import straight_run_problem, tracking_problem, turn_problem
-from chs_ocp.ocp.transcription import DirectCollocation, MultipleShooting, Transcription
 from chs_ocp.physics.model import Model, load_model
-from chs_ocp.runs.scenario import Scenario, flatten_table
+from chs_ocp.runs.scenario import Scenario
 from chs_ocp.sim.results import Result
 from chs_ocp.sim.simulate import simulate
 from chs_ocp.viz.topview import figure_title, new_figure, save_png
 
-_DEFAULTS: dict[str, Any] = {
-    "problem": None, "transcription": "collocation", "intervals": 60, "degree": 3,
-    "substeps": 20, "integrator": "rk", "solver": "ipopt", "max_iter": 1000,
-    "track_speed_max": 1.0, "track_accel_max": 0.5, "margin": 0.1, "s_exit": None,
-    "lateral_tol": 0.5, "heading_tol_deg": 5.0, "speed": 0.5, "distance": 20.0,
-    "duration": 60.0, "implicit": False, "dolly_margin": 0.0, "lookahead": 4.0,
-    "resimulate": True, "optimizer_overrides": {}, "hessian": "exact",
-    "warm_start": "pursuit",
-}
-_CHOICES = {"problem": ("turn", "straight_run", "tracking"),
-            "transcription": ("collocation", "multiple_shooting"),
-            "integrator": ("rk", "collocation"), "solver": ("ipopt", "fatrop"),
-            "hessian": ("exact", "limited-memory"), "warm_start": ("pursuit", "nmpc")}
-_INTEGERS = ("intervals", "degree", "substeps", "max_iter")
-_BOOLEANS = ("implicit", "resimulate")
-_MAY_BE_ZERO = ("margin", "dolly_margin")
 
-
-@dataclass(frozen=True)
-class OcpSpec:
-    """The validated ``[ocp]`` table (see the module docstring for the keys)."""
-
-    values: Mapping[str, Any]
-
-    def __getattr__(self, name: str) -> Any:
-        if name == "values":  # not yet set (copy, pickle): no recursion
-            raise AttributeError(name)
-        try:
-            return self.values[name]
-        except KeyError:
-            raise AttributeError(name) from None
-
-    def transcription_method(self) -> Transcription:
-        """The transcription strategy of the table."""
-        if self.transcription == "collocation":
-            return DirectCollocation(intervals=self.intervals, degree=self.degree,
-                                     implicit=self.implicit)
-        return MultipleShooting(intervals=self.intervals, substeps=self.substeps,
-                                integrator=self.integrator)
-
-
-def ocp_spec(scenario: Scenario) -> OcpSpec:
-    """Validate the scenario's ``[ocp]`` table.
+def ocp_spec(scenario: Scenario) -> OcpOptions:
+    """The scenario's ``[ocp]`` table (validated when the scenario was loaded).
 
     Raises
     ------
     ScenarioError
-        Missing table or ``problem``, unknown keys, wrong types or values, naming the key.
+        The scenario has no ``[ocp]`` table.
     """
-    raw = scenario.ocp
-    if raw is None:
+    if scenario.ocp is None:
         raise scenario.error("ocp", "run = 'ocp' needs an [ocp] table")
-    unknown = sorted(set(raw) - set(_DEFAULTS))
-    if unknown:
-        raise scenario.error(f"ocp.{unknown[0]}", f"unknown key (known: {sorted(_DEFAULTS)})")
-    values = {**_DEFAULTS, **raw}
-    if values["problem"] is None:
-        raise scenario.error("ocp.problem", f"missing (one of {_CHOICES['problem']})")
-    for key, choices in _CHOICES.items():
-        if values[key] not in choices:
-            raise scenario.error(f"ocp.{key}", f"must be one of {choices}, got {values[key]!r}")
-    for key, value in values.items():
-        if key in _CHOICES or (key == "s_exit" and value is None):
-            continue
-        if key in _BOOLEANS:
-            if not isinstance(value, bool):
-                raise scenario.error(f"ocp.{key}", f"must be true or false, got {value!r}")
-            continue
-        if key == "optimizer_overrides":
-            if not isinstance(value, Mapping):
-                raise scenario.error(f"ocp.{key}", f"must be a table of model keys, got {value!r}")
-            continue
-        numeric = isinstance(value, int | float) and not isinstance(value, bool)
-        if not numeric or not math.isfinite(value) or value < 0 or (
-                value == 0 and key not in _MAY_BE_ZERO):
-            raise scenario.error(f"ocp.{key}", f"must be a positive number, got {value!r}")
-        if key in _INTEGERS and not isinstance(value, int):
-            raise scenario.error(f"ocp.{key}", f"must be an integer, got {value!r}")
-    return OcpSpec(values)
+    return scenario.ocp
 
 
-def optimizer_model(scenario: Scenario, spec: OcpSpec, nominal: Model | None = None) -> Model:
+def optimizer_model(scenario: Scenario, spec: OcpOptions,
+                    nominal: Model | None = None) -> Model:
     """The optimizer's model: the scenario's with ``optimizer_overrides`` applied over its own.
 
     Parameters
     ----------
     scenario : Scenario
         The scenario.
-    spec : OcpSpec
+    spec : OcpOptions
         Its ``[ocp]`` table.
     nominal : Model, optional
         The scenario's model if already loaded (returned when there are no overrides).
@@ -178,11 +80,10 @@ def optimizer_model(scenario: Scenario, spec: OcpSpec, nominal: Model | None = N
     if not spec.optimizer_overrides:
         return scenario.load_model() if nominal is None else nominal
     return load_model(scenario.model_file,
-                      overrides={**scenario.model_overrides,
-                                 **flatten_table(spec.optimizer_overrides)})
+                      overrides={**scenario.model_overrides, **spec.optimizer_overrides})
 
 
-def build_problem(scenario: Scenario, model: Model, spec: OcpSpec) -> tuple[OCP, Guess | None]:
+def build_problem(scenario: Scenario, model: Model, spec: OcpOptions) -> tuple[OCP, Guess | None]:
     """The OCP of the scenario and its warm start (None for the straight run)."""
     limits = TrackLimits(spec.track_speed_max, spec.track_accel_max)
     if spec.problem == "straight_run":
@@ -220,7 +121,7 @@ def build_problem(scenario: Scenario, model: Model, spec: OcpSpec) -> tuple[OCP,
     return problem, Guess.from_result(guess)
 
 
-def _nmpc_warm_start(scenario: Scenario, model: Model, spec: OcpSpec, x0: np.ndarray,
+def _nmpc_warm_start(scenario: Scenario, model: Model, spec: OcpOptions, x0: np.ndarray,
                      horizon: float, dt: float) -> Result:
     """The closed-loop NMPC along the path at ``speed`` (not stopping), sampled every ``dt``."""
     path = scenario.path
@@ -307,7 +208,7 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     result = solve(problem, spec.transcription_method(),
                    SolverOptions(solver=spec.solver, max_iter=spec.max_iter,
                                  hessian=spec.hessian), guess)
-    result.metadata["ocp"] = dict(spec.values)
+    result.metadata["ocp"] = dataclasses.asdict(spec)
     result.metadata["warm_start_used"] = result_warm_start
     result.metadata["model_file"] = str(scenario.model_file)
     result.metadata["scenario"] = scenario.to_dict()
@@ -390,4 +291,4 @@ def _scenario_key(message: str) -> str:
     field = next(g for g in named.groups() if g)
     if field in _OCP_FIELD_KEYS:
         return _OCP_FIELD_KEYS[field]
-    return f"ocp.{field}" if field in _DEFAULTS else "ocp"
+    return f"ocp.{field}" if field in fields_of(OcpOptions) else "ocp"

@@ -1,0 +1,79 @@
+"""The ``[mpc]`` table of a scenario file, declared: the NMPC's options and those of its run.
+
+Schema (SI units; every key optional except ``t_final``; the defaults are shown)::
+
+    [mpc]
+    t_final = 150.0             # required: duration of the run [s]
+    initial_offset = 0.0        # lateral offset of every MBC at the start [m], left positive
+    initial_heading_deg = 0.0   # heading error of every MBC at the start [deg]
+    period = 0.2                # ... and every other field of chs_ocp.mpc.options.MPCOptions
+
+    [mpc.weights]               # chs_ocp.mpc.program.MPCWeights (every field optional)
+    lateral = 20.0
+
+    [mpc.noise]                 # chs_ocp.mpc.closedloop.NoiseSpec: measurement noise
+    position = 0.0              # (standard deviations) [m], heading_deg [deg],
+    seed = 0                    # velocity [m/s]; seeded
+
+:class:`MpcTable` is an :class:`chs_ocp.mpc.options.MPCOptions` with the run's own keys
+(keyword-only), so the option keys are declared once; :meth:`MpcTable.options` returns the
+controller's options alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Self
+
+from pydantic import model_validator
+
+from chs_ocp.config.declare import RuleError, declared, fields_of, quantity, table
+from chs_ocp.mpc.closedloop import NoiseSpec
+from chs_ocp.mpc.options import MPCOptions
+
+__all__ = ["MAX_PERIODS", "MpcTable"]
+
+MAX_PERIODS = 20_000
+"""Most control periods of a closed-loop run (``t_final / period``; one NMPC solve each): a
+limit on its time."""
+
+
+@declared
+class MpcTable(MPCOptions):
+    """``[mpc]``: the options of :class:`chs_ocp.mpc.controller.NMPC` (the fields of
+    :class:`MPCOptions`, flat) and those of the closed-loop run.
+
+    Attributes
+    ----------
+    t_final : float
+        Duration of the run [s].
+    initial_offset : float
+        Lateral offset of every MBC from the path at the start [m], left positive.
+    initial_heading_deg : float
+        Heading error of every MBC at the start [deg].
+    noise : NoiseSpec
+        Measurement noise.
+    """
+
+    _: dataclasses.KW_ONLY
+    t_final: float = quantity("s", "duration of the run", gt=0.0, le=3600.0)
+    initial_offset: float = quantity("m", "lateral offset of every MBC at the start, left "
+                                          "positive", default=0.0, ge=-10.0, le=10.0,
+                                     usual=(-1.0, 1.0))
+    initial_heading_deg: float = quantity("deg", "heading error of every MBC at the start",
+                                          default=0.0, ge=-90.0, le=90.0, usual=(-20.0, 20.0))
+    noise: NoiseSpec = table("measurement noise (standard deviations), seeded",
+                             default_factory=NoiseSpec)
+
+    @model_validator(mode="after")
+    def _periods(self) -> Self:
+        periods = self.t_final / self.period
+        if periods > MAX_PERIODS:
+            raise RuleError(("t_final", "period"),
+                            f"too many control periods: t_final / period = {periods:.3g} > "
+                            f"{MAX_PERIODS} (raise period or shorten t_final)")
+        return self
+
+    def options(self) -> MPCOptions:
+        """The controller's options (every :class:`MPCOptions` field of the table)."""
+        return MPCOptions(**{name: getattr(self, name) for name in fields_of(MPCOptions)})

@@ -1,0 +1,181 @@
+"""The ``[ocp]`` table of a scenario file, declared: which trajectory optimization, and how.
+
+Schema of ``[ocp]`` (SI units; every key optional unless marked; the defaults are shown)::
+
+    [ocp]
+    problem = "turn"            # required: "turn" | "straight_run" | "tracking"
+    transcription = "collocation"   # or "multiple_shooting"
+    intervals = 60              # control intervals
+    degree = 3                  # collocation: polynomial degree
+    implicit = false            # collocation: the chain's free-body equations as constraints
+                                # (DAE form, chs_ocp.ocp.transcription; much cheaper for trains)
+    substeps = 20               # multiple shooting: integrator steps per interval
+    integrator = "rk"           # multiple shooting: "rk" | "collocation"
+    solver = "ipopt"            # or "fatrop"
+    hessian = "exact"           # IPOPT: or "limited-memory" (L-BFGS;
+                                # chs_ocp.ocp.solver.SolverOptions)
+    warm_start = "pursuit"      # turn, tracking: or "nmpc" (the closed-loop NMPC at `speed`,
+                                # chs_ocp.mpc.controller: keeps the dollies and bodies within
+                                # limits)
+    max_iter = 1000
+    track_speed_max = 1.0       # [m/s]
+    track_accel_max = 0.5       # [m/s^2]
+    margin = 0.1                # turn: clearance to the pillar ribs [m]
+    dolly_margin = 0.0          # distance of the dollies from their travel limits [m]
+    s_exit = 75.0               # turn: start of the exit straight [m] (default: end of turn)
+    lateral_tol = 0.5           # turn: final lateral offset [m]
+    heading_tol_deg = 5.0       # turn: final heading error [deg]
+    speed = 0.5                 # turn: warm-start pure-pursuit speed; tracking: the speed
+    distance = 20.0             # straight_run: distance [m]
+    duration = 60.0             # tracking: final time [s]
+    lookahead = 4.0             # warm start: pure-pursuit lookahead [m]
+    resimulate = true           # replay the optimal track speeds on the scenario's model
+    [ocp.optimizer_overrides]   # model overrides of the optimizer's model only (dotted keys,
+                                # quoted or as nested tables, as [model_overrides])
+    "smoothing.dolly_velocity" = 0.1
+
+The grid of the transcription (``intervals * degree`` collocation points, or ``intervals *
+substeps`` integrator steps) holds at most :data:`MAX_GRID` points, which keeps the program
+within memory and time.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Self
+
+from pydantic import model_validator
+
+from chs_ocp.config.declare import RuleError, choice, declared, integer, option, quantity, table
+from chs_ocp.config.model_file import Overrides
+from chs_ocp.ocp.transcription import DirectCollocation, MultipleShooting, Transcription
+
+__all__ = ["MAX_GRID", "OcpOptions"]
+
+MAX_GRID = 10_000
+"""Most points of a transcription's grid: ``intervals * degree`` (collocation) or ``intervals *
+substeps`` (multiple shooting)."""
+
+_SPEED_MAX = 5.0  # [m/s] track and path speeds of a crawler train (18 km/h)
+
+
+@declared
+class OcpOptions:
+    """``[ocp]``: the problem, its transcription and solver, limits and tolerances (keys and
+    defaults in the module docstring).
+
+    Attributes
+    ----------
+    problem : {"turn", "straight_run", "tracking"}
+        The standard problem (:mod:`chs_ocp.ocp.problems`).
+    transcription : {"collocation", "multiple_shooting"}
+        The transcription (:meth:`transcription_method`).
+    intervals : int
+        Control intervals.
+    degree : int
+        Collocation polynomial degree.
+    implicit : bool
+        Collocation of the DAE form (the free-body equations as constraints).
+    substeps : int
+        Multiple shooting: integrator steps per interval.
+    integrator : {"rk", "collocation"}
+        Multiple shooting: the integrator.
+    solver : {"ipopt", "fatrop"}
+        NLP solver.
+    hessian : {"exact", "limited-memory"}
+        IPOPT's Hessian.
+    warm_start : {"pursuit", "nmpc"}
+        Warm start of the turn and tracking problems.
+    max_iter : int
+        Iteration limit.
+    track_speed_max : float
+        Track-speed limit [m/s].
+    track_accel_max : float
+        Track-acceleration limit [m/s^2].
+    margin : float
+        Turn: clearance to the pillar ribs [m].
+    dolly_margin : float
+        Distance of the dollies from their travel limits [m].
+    s_exit : float or None
+        Turn: start of the exit straight [m] (None: the end of the turn).
+    lateral_tol : float
+        Turn: final lateral offset [m].
+    heading_tol_deg : float
+        Turn: final heading error [deg].
+    speed : float
+        Turn: warm-start pure-pursuit speed; tracking: the speed [m/s].
+    distance : float
+        Straight run: distance [m].
+    duration : float
+        Tracking: final time [s].
+    lookahead : float
+        Warm start: pure-pursuit lookahead [m].
+    resimulate : bool
+        Replay the optimal track speeds on the scenario's model.
+    optimizer_overrides : dict
+        Dotted model keys of the optimizer's model only (nested tables are flattened).
+    """
+
+    problem: Literal["turn", "straight_run", "tracking"] = choice("the standard problem")
+    transcription: Literal["collocation", "multiple_shooting"] = choice(
+        "transcription of the dynamics", default="collocation")
+    intervals: int = integer("control intervals", default=60, ge=1, le=2000)
+    degree: int = integer("collocation: polynomial degree", default=3, ge=1, le=9)
+    implicit: bool = option("collocation: the chain's free-body equations as constraints "
+                            "(DAE form)", default=False)
+    substeps: int = integer("multiple shooting: integrator steps per interval", default=20,
+                            ge=1, le=1000)
+    integrator: Literal["rk", "collocation"] = choice("multiple shooting: the integrator",
+                                                      default="rk")
+    solver: Literal["ipopt", "fatrop"] = choice("NLP solver", default="ipopt")
+    hessian: Literal["exact", "limited-memory"] = choice(
+        "IPOPT's Hessian: exact, or limited-memory (L-BFGS)", default="exact")
+    warm_start: Literal["pursuit", "nmpc"] = choice(
+        "turn, tracking: warm start by pure pursuit or by the closed-loop NMPC",
+        default="pursuit")
+    max_iter: int = integer("iteration limit of the solver", default=1000, ge=1, le=100_000)
+    track_speed_max: float = quantity("m/s", "limit of the track speeds", default=1.0, gt=0.0,
+                                      le=_SPEED_MAX, usual=(0.1, 2.0))
+    track_accel_max: float = quantity("m/s^2", "limit of the track accelerations",
+                                      default=0.5, gt=0.0, le=10.0, usual=(0.01, 2.0))
+    margin: float = quantity("m", "turn: clearance to the pillar ribs", default=0.1, ge=0.0,
+                             le=5.0, usual=(0.0, 1.0))
+    dolly_margin: float = quantity("m", "distance of the dollies from their travel limits",
+                                   default=0.0, ge=0.0, le=10.0, usual=(0.0, 2.0))
+    s_exit: float | None = quantity("m", "turn: start of the exit straight (default: the end "
+                                         "of the turn)", default=None, gt=0.0, le=1e4)
+    lateral_tol: float = quantity("m", "turn: final lateral offset", default=0.5, gt=0.0,
+                                  le=50.0, usual=(0.01, 2.0))
+    heading_tol_deg: float = quantity("deg", "turn: final heading error", default=5.0, gt=0.0,
+                                      le=180.0, usual=(0.1, 30.0))
+    speed: float = quantity("m/s", "turn: warm-start pure-pursuit speed; tracking: the speed",
+                            default=0.5, gt=0.0, le=_SPEED_MAX, usual=(0.05, 2.0))
+    distance: float = quantity("m", "straight_run: distance", default=20.0, gt=0.0, le=5000.0,
+                               usual=(1.0, 1000.0))
+    duration: float = quantity("s", "tracking: final time", default=60.0, gt=0.0, le=3600.0,
+                               usual=(1.0, 1000.0))
+    lookahead: float = quantity("m", "warm start: pure-pursuit lookahead", default=4.0,
+                                gt=0.0, le=100.0, usual=(0.5, 20.0))
+    resimulate: bool = option("replay the optimal track speeds on the scenario's model",
+                              default=True)
+    optimizer_overrides: Overrides = table(
+        "dotted model keys of the optimizer's model only (nested tables are flattened)",
+        default_factory=dict)
+
+    @model_validator(mode="after")
+    def _grid(self) -> Self:
+        collocation = self.transcription == "collocation"
+        per_interval = self.degree if collocation else self.substeps
+        if self.intervals * per_interval > MAX_GRID:
+            name = "degree" if collocation else "substeps"
+            raise RuleError(("intervals", name),
+                            f"grid too large: intervals * {name} = "
+                            f"{self.intervals * per_interval} > {MAX_GRID} points")
+        return self
+
+    def transcription_method(self) -> Transcription:
+        """The transcription strategy of the table."""
+        if self.transcription == "collocation":
+            return DirectCollocation(intervals=self.intervals, degree=self.degree,
+                                     implicit=self.implicit)
+        return MultipleShooting(intervals=self.intervals, substeps=self.substeps,
+                                integrator=self.integrator)
