@@ -8,6 +8,7 @@
     chs-ocp mpc FILE [same options]       # closed-loop NMPC ([mpc], chs_ocp.runs.mpc)
     chs-ocp run FILE [same options]       # does what the scenario's `run` says
     chs-ocp show DIR [--animate]          # summary table of a saved run, re-plot into DIR
+    chs-ocp schema KIND [--out FILE]      # JSON Schema: model | terrain | scenario file
 
 Every run writes into ``results/<scenario name>/`` (or ``--out DIR``): ``result.npz`` and
 ``summary.json`` (written first, atomically); simulations, optimizations and NMPC runs the PNG
@@ -19,6 +20,10 @@ the controller keeps the model file's values (a plant-model mismatch).
 ``--set key=value`` overrides a scenario value (``simulate.t_final=30``) or,
 with the prefix ``model.``, a model value (``model.terrain.mu_y=0.6``); the value is read as a
 TOML value (``0.6``, ``[1, 2]``, ``"text"``), and as a plain string if it is not one.
+
+``schema`` prints the JSON Schema (draft 2020-12) of a kind of input file, for editors (the
+repository ships them in ``schemas/``, see :mod:`chs_ocp.runs.schema`), or writes it to
+``--out FILE``.
 
 Exit codes: 0 success; 1 the run stopped early (e.g. a pig out of reach; everything computed
 so far is written); 2 bad input (missing file, invalid scenario or model key, bad ``--set``),
@@ -44,6 +49,7 @@ from chs_ocp.config.model_file import SchemaNotice, params_from_dict
 from chs_ocp.physics.model import Model, ModelOptions
 from chs_ocp.runs.dispatch import run_scenario
 from chs_ocp.runs.scenario import RunKind, load_scenario
+from chs_ocp.runs.schema import FILE_KINDS, schema_text
 from chs_ocp.sim.results import SUMMARY_FILE, Result, load_result
 from chs_ocp.viz.plots import plot_result
 from chs_ocp.viz.topview import ANIMATION_FILE, animate_result
@@ -203,6 +209,21 @@ def _show(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _schema(args: argparse.Namespace) -> int:
+    """``schema``: the JSON Schema of a file kind on stdout, or written to ``--out FILE``."""
+    text = schema_text(args.kind)
+    if args.out is None:
+        sys.stdout.write(text)
+        return EXIT_OK
+    if not args.out.strip():
+        raise UsageError("--out: empty file name")
+    out = Path(args.out)
+    if out.is_dir():
+        raise UsageError(f"--out: {out} is a directory")
+    out.write_text(text)  # an OSError (no such directory, not writable) is reported by main
+    return EXIT_OK
+
+
 def _model_of(result: Result, directory: Path) -> Model:
     """The model of a saved result, rebuilt from the parameters stored in its summary."""
     metadata = result.metadata
@@ -303,6 +324,12 @@ def _parser() -> argparse.ArgumentParser:
                                description="summary table of a saved run; re-plot into DIR")
     show.add_argument("dir", help="result directory, e.g. results/open_loop_turn")
     show.add_argument("--animate", action="store_true", help="also re-draw animation.gif")
+    text = "JSON Schema of a kind of input file (for editors)"
+    schema = commands.add_parser("schema", help=text, description=text)
+    schema.add_argument("kind", choices=list(FILE_KINDS), help=", ".join(
+        f"{name}: {kind.title}" for name, kind in FILE_KINDS.items()))
+    schema.add_argument("--out", metavar="FILE", help="write the schema to FILE (default: "
+                                                      "print it)")
     return parser
 
 
@@ -322,6 +349,10 @@ def _output_directory(option: str | None, name: str) -> Path:
 def _one_line_notice(message, category, filename, lineno, file=None, line=None) -> None:
     """Show a warning of a command-line run as one line on stderr, without the source line."""
     print(f"chs-ocp: {category.__name__}: {message}", file=sys.stderr)
+
+
+_COMMANDS = {"show": _show, "schema": _schema}
+"""The commands other than the runs (:func:`_run`)."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -346,7 +377,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("always", SchemaNotice)
             warnings.showwarning = _one_line_notice
-            return _show(args) if args.command == "show" else _run(args)
+            return _COMMANDS.get(args.command, _run)(args)
     except (UsageError, InputFileError) as exc:
         print(f"chs-ocp: error: {exc}", file=sys.stderr)
     except OSError as exc:
