@@ -459,9 +459,9 @@ def _require_c_compiler() -> None:
 def test_a_missing_compiler_skips_locally_and_fails_under_ci(monkeypatch, ci):
     """The JIT test's guard: no compiler is a skip on a developer's machine, a failure
     under CI."""
-    import chs_ocp.mpc.options as mpc_options
+    from chs_ocp.sim import codegen
 
-    monkeypatch.setattr(mpc_options.shutil, "which", lambda name: None)
+    monkeypatch.setattr(codegen.shutil, "which", lambda name: None)
     monkeypatch.setenv("CI", ci)
     outcome = pytest.fail.Exception if ci else pytest.skip.Exception
     with pytest.raises(outcome, match="no C compiler"):
@@ -479,9 +479,9 @@ def test_jit_compiled_controller_agrees_with_the_virtual_machine():
 
 def test_without_a_compiler_auto_falls_back_to_the_virtual_machine(monkeypatch):
     """``compile = "auto"`` with no C compiler warns and runs; ``"jit"`` is an error."""
-    import chs_ocp.mpc.options as mpc_options
+    from chs_ocp.sim import codegen
 
-    monkeypatch.setattr(mpc_options.shutil, "which", lambda name: None)
+    monkeypatch.setattr(codegen.shutil, "which", lambda name: None)
     with pytest.warns(RuntimeWarning, match="no C compiler"):
         controller = NMPC(ONE, STRAIGHT, None, MPCOptions(horizon=5, compile="auto"))
     assert np.all(np.isfinite(controller.step(0.0, place_train(ONE, STRAIGHT, 45.0, 0.5))))

@@ -31,17 +31,17 @@ next input of the last good plan (the plan shifted), and once that plan is used 
 controlled stop (every track speed ramped to zero at the acceleration limit). Each fallback
 is counted and recorded in :attr:`NMPC.log`; the controller never raises from ``step``.
 
-Compiled code: ``compile = "auto"`` JIT-compiles the program's functions with the system C
-compiler when one exists (``cc``/``gcc``/``clang`` on ``PATH``) and falls back to CasADi's
-virtual machine, with a warning, when none does or compilation fails; ``"jit"`` requires it,
-``"none"`` never compiles.
+Compiled code: ``compile = "auto"`` runs the program's derivative functions (gradient,
+constraint Jacobian, Hessian of the Lagrangian) as C compiled with the system C compiler when
+one exists (``$CC``, ``cc``, ``gcc``, ``clang``), cached on disk by
+:mod:`chs_ocp.sim.codegen` (compiled by the first run, loaded in milliseconds by the next
+ones), and falls back to CasADi's virtual machine, with a warning, when there is no compiler
+or compilation fails; ``"jit"`` requires it, ``"none"`` never compiles.
 """
 
 from __future__ import annotations
 
-import contextlib
 import functools
-import tempfile
 import time
 import warnings
 from collections.abc import Sequence
@@ -70,6 +70,7 @@ from chs_ocp.mpc.options import (
 from chs_ocp.mpc.program import NlpLayout, build_nlp
 from chs_ocp.mpc.separation import obstacle, separating_planes
 from chs_ocp.physics.model import Model
+from chs_ocp.sim.codegen import CompileError, compiled_nlpsol
 from chs_ocp.sim.interrupt import InterruptWatch
 
 __all__ = [
@@ -79,12 +80,6 @@ __all__ = [
     "StepRecord",
     "separating_planes",
 ]
-
-
-@functools.cache
-def _scratch_directory() -> str:
-    """A private directory of this process for the JIT's files (CasADi removes them)."""
-    return tempfile.mkdtemp(prefix="chs_ocp_jit_")
 
 
 class NMPC:
@@ -114,7 +109,7 @@ class NMPC:
     fallbacks : int
         Number of periods in which some agent used its fallback.
     build_time_s : float
-        Time to build (and compile) the programs [s].
+        Time to build the programs (and compile them, or load them from the cache) [s].
 
     Raises
     ------
@@ -125,7 +120,8 @@ class NMPC:
     chs_ocp.mpc.kinematic_model.IdentificationError
         No steady turn of the model at the design speed and radius.
     RuntimeError
-        ``compile = "jit"`` without a C compiler, or its compilation failing.
+        ``compile = "jit"`` without a C compiler, or its compilation failing
+        (:class:`chs_ocp.sim.codegen.CompileError`).
     """
 
     def __init__(self, model: Model, path: Path, layout: MineLayout | None = None,
@@ -179,16 +175,15 @@ class NMPC:
                       dolly_margin=dolly_margin, weights=opts.weights, soft=opts.soft,
                       solver=plugin)
         if compiled:
-            try:  # CasADi writes the generated C into the working directory: keep it apart
-                with contextlib.chdir(_scratch_directory()):
-                    return build_nlp(self.model, self.kinematics, free,
-                                     solver_options={**solver_opts, **compiled}, **kwargs)
-            except RuntimeError as exc:
+            try:
+                return build_nlp(self.model, self.kinematics, free, solver_options=solver_opts,
+                                 nlpsol=functools.partial(compiled_nlpsol, **compiled),
+                                 **kwargs)
+            except CompileError as exc:
                 if opts.compile == "jit":
                     raise
-                warnings.warn(f"NMPC: compilation failed ({str(exc).splitlines()[0]}); "
-                              "running in CasADi's virtual machine", RuntimeWarning,
-                              stacklevel=3)
+                warnings.warn(f"NMPC: compilation failed ({exc}); running in CasADi's "
+                              "virtual machine", RuntimeWarning, stacklevel=3)
         return build_nlp(self.model, self.kinematics, free, solver_options=solver_opts,
                          **kwargs)
 

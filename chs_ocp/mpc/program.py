@@ -31,7 +31,8 @@ The slacks make every step feasible; ``soft = False`` fixes them at zero.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -179,6 +180,7 @@ def build_nlp(
     soft: bool,
     solver: str,
     solver_options: dict,
+    nlpsol: Callable[[str, str, dict, dict], Any] = ca.nlpsol,
 ) -> NlpLayout:
     """Build the program of the module docstring for the MBCs ``free``.
 
@@ -207,7 +209,11 @@ def build_nlp(
     solver : str
         CasADi ``nlpsol`` plugin (``"ipopt"``, ``"sqpmethod"``, ``"fatrop"``).
     solver_options : dict
-        Its options (incl. ``jit``).
+        Its options.
+    nlpsol : callable, optional
+        Builds the solver, ``nlpsol(name, plugin, nlp, options)``: ``casadi.nlpsol``
+        (default, CasADi's virtual machine) or e.g.
+        :func:`chs_ocp.sim.codegen.compiled_nlpsol` (compiled derivative functions).
 
     Returns
     -------
@@ -307,7 +313,7 @@ def build_nlp(
     g_shift = np.array([index.get((kind, k + 1, j), r)
                         for r, (kind, k, j) in enumerate(row_keys)])
     nlp = {"x": w, "p": p, "f": cost, "g": ca.vertcat(*g)}
-    nlp_solver = ca.nlpsol(f"nmpc_{'_'.join(str(i + 1) for i in free)}", solver, nlp,
+    nlp_solver = nlpsol(f"nmpc_{'_'.join(str(i + 1) for i in free)}", solver, nlp,
                            solver_options)
     lower = variables.pack(q=-np.inf, u=-track_speed_max, slack=0.0)
     upper = variables.pack(q=np.inf, u=track_speed_max, slack=np.inf if soft else 0.0)

@@ -25,19 +25,32 @@ Methods (:class:`Method`):
     Fixed-step implicit Radau IIA collocation of degree 3 (order 5, L-stable; CasADi plugin
     ``collocation``), ``substeps`` steps per interval. Suited to the stiff smoothed friction
     at a fixed cost per step.
+
+Compiled code (``SimOptions.compile``): ``"auto"`` (default) integrates C compiled from
+``model.dynamics()`` with its forward derivative (:func:`chs_ocp.sim.codegen.compiled`:
+compiled once, then loaded from the cache in milliseconds) when a C compiler exists, else
+CasADi's virtual machine (VM); ``"never"`` always uses the VM. The compiled function gives
+the VM's values to rounding, and the integrators' Jacobians from its forward derivative
+exactly. Measured on 60 s of the turn of ``problems/open_loop_turn.toml`` with the 3-MBC
+train (``benchmarks/bench_codegen.py``, a loaded 2-core machine): the first compilation
+takes 8-14 s, a cache hit in a new process about 50 ms, and the whole ``simulate()`` call is
+5.0 times faster with cvodes (15.8 -> 3.2 s) and 9.3 times with rk4 at 2.5 ms (7.5 -> 0.8 s):
+the first compilation pays for itself within one such run.
 """
 
 from __future__ import annotations
 
 import math
 import re
+import warnings
 from enum import StrEnum
-from typing import Any
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
 
-from chs_ocp.config.declare import declared, integer, quantity
+from chs_ocp.config.declare import choice, declared, integer, quantity
+from chs_ocp.sim.codegen import CodegenWarning, CompileError, compiled
 
 __all__ = [
     "Method",
@@ -46,6 +59,7 @@ __all__ = [
     "build_integrator",
     "fixed_step_substeps",
     "parse_method",
+    "plant_function",
     "short_error",
     "spectral_radius",
 ]
@@ -98,6 +112,9 @@ class SimOptions:
     max_num_steps : int
         Maximum number of internal steps of the adaptive methods per output interval; the
         integrator fails (and the simulation stops) beyond it.
+    compile : str
+        ``"auto"``: compiled C of the dynamics (cached) when a C compiler exists;
+        ``"never"``: CasADi's virtual machine (see the module docstring).
     """
 
     reltol: float = quantity("-", "relative tolerance of cvodes and idas", default=1e-8,
@@ -109,6 +126,9 @@ class SimOptions:
                                    le=1_000_000)
     max_num_steps: int = integer("internal steps of cvodes and idas per output interval",
                                  default=10_000, ge=1, le=100_000_000)
+    compile: Literal["auto", "never"] = choice(
+        "compiled C of the dynamics: auto (cached, when a C compiler exists) or never "
+        "(CasADi's virtual machine)", default="auto")
 
 
 def parse_method(method: Method | str | None) -> Method:
@@ -191,6 +211,29 @@ def spectral_radius(dynamics: ca.Function, x: np.ndarray, u: np.ndarray) -> floa
     return float(np.max(np.abs(np.linalg.eigvals(matrix))))
 
 
+def plant_function(dynamics: ca.Function, options: SimOptions) -> ca.Function:
+    """The dynamics the integrator evaluates: compiled (cached) or ``dynamics`` itself.
+
+    Parameters
+    ----------
+    dynamics : casadi.Function
+        ``xdot = f(x, u)``.
+    options : SimOptions
+        ``compile``: ``"never"`` returns ``dynamics``; ``"auto"`` returns
+        :func:`chs_ocp.sim.codegen.compiled` of it (``dynamics`` itself, with a
+        :class:`chs_ocp.sim.codegen.CodegenWarning`, without a C compiler or when the
+        compilation fails).
+    """
+    if options.compile == "never":
+        return dynamics
+    try:
+        return compiled(dynamics)
+    except CompileError as exc:
+        warnings.warn(f"{exc}; CasADi's virtual machine evaluates the model", CodegenWarning,
+                      stacklevel=3)
+        return dynamics
+
+
 def build_integrator(
     dynamics: ca.Function, method: Method, substeps: int | None, options: SimOptions
 ) -> ca.Function:
@@ -201,8 +244,8 @@ def build_integrator(
     try:
         f = dynamics.expand()
         sym = ca.SX.sym
-    except RuntimeError:  # MX function with calls that cannot be expanded (e.g. a linsol)
-        f = dynamics
+    except RuntimeError:
+        f = dynamics  # compiled code, or calls that cannot be expanded (e.g. a linsol)
         sym = ca.MX.sym
     x = sym("x", f.size1_in("x"))
     u = sym("u", f.size1_in("u"))

@@ -11,13 +11,14 @@ takes (:mod:`chs_ocp.sim.controls`):
   (e.g. ``controller.step`` of an NMPC object).
 
 One CasADi integrator is built per call of :func:`simulate` (:mod:`chs_ocp.sim.integrators`:
-the methods cvodes, idas, rk4 and collocation). It integrates one interval in the normalised
-time ``s in [0, 1]`` with the interval length ``h`` as parameter, ``dx/ds = h f(x, u)``, so
-that the same integrator Function serves every interval, including a shorter last one, and
-every form of ``controls`` gives the same answer. Stepping one interval at a time keeps the
-trajectory when a step fails or the user interrupts, lets the simulator check the state after
-every step (``model.check_state``) and report progress; its overhead is tens of microseconds
-per interval. This module holds that time loop and assembles its
+the methods cvodes, idas, rk4 and collocation), on compiled and cached C code of the dynamics
+by default (``SimOptions.compile``, :mod:`chs_ocp.sim.codegen`). It integrates one interval
+in the normalised time ``s in [0, 1]`` with the interval length ``h`` as parameter,
+``dx/ds = h f(x, u)``, so that the same integrator Function serves every interval,
+including a shorter last one, and every form of ``controls`` gives the same answer. Stepping
+one interval at a time keeps the trajectory when a step fails or the user interrupts, lets the
+simulator check the state after every step (``model.check_state``) and report progress; its
+overhead is tens of microseconds per interval. This module holds that time loop and assembles its
 :class:`chs_ocp.sim.results.Result`.
 """
 
@@ -48,6 +49,7 @@ from chs_ocp.sim.integrators import (
     build_integrator,
     fixed_step_substeps,
     parse_method,
+    plant_function,
     short_error,
     spectral_radius,
 )
@@ -120,8 +122,11 @@ def simulate(
         ``"event"``, ``"solver_failure"``, ``"non_finite_state"``, ``"non_finite_control"`` or
         ``"interrupted"``), ``wall_time_s`` (time loop, integrator and controller),
         ``integrator_time_s``,
-        ``controller_time_s``, ``real_time_factor`` (simulated time / ``wall_time_s``) and
-        ``integrator`` (summed CasADi counters, e.g. ``nsteps``).
+        ``controller_time_s``, ``real_time_factor`` (simulated time / ``wall_time_s``),
+        ``build_time_s`` (building the integrator, including compiling or loading the
+        compiled dynamics; not in ``wall_time_s``), ``compiled`` (whether the integrator
+        evaluates compiled code, ``SimOptions.compile``) and ``integrator`` (summed CasADi
+        counters, e.g. ``nsteps``).
 
         On an event, ``success`` is False, ``message`` is the message of ``check_state`` and
         the trajectory ends with the offending state. On a solver failure, a non-finite state
@@ -168,9 +173,12 @@ def simulate(
     u_first = control_at(0, float(grid[0]), x_init.copy())
     t_ctrl = time.perf_counter() - wall_start
     tic = time.perf_counter()
-    substeps = fixed_step_substeps(meth, float(step), opts, model.dynamics(), x_init, u_first)
-    integ = build_integrator(model.dynamics(), meth, substeps, opts)
-    wall_start += time.perf_counter() - tic  # building is not part of the time loop
+    dynamics = model.dynamics()
+    substeps = fixed_step_substeps(meth, float(step), opts, dynamics, x_init, u_first)
+    plant = plant_function(dynamics, opts)
+    integ = build_integrator(plant, meth, substeps, opts)
+    build_time = time.perf_counter() - tic
+    wall_start += build_time  # building (and compiling) is not part of the time loop
     interrupt = InterruptWatch()
     try:
         for k in range(n_steps):
@@ -238,6 +246,8 @@ def simulate(
         "integrator_time_s": t_integ,
         "controller_time_s": t_ctrl,
         "real_time_factor": float(t[-1]) / wall if wall > 0 else None,
+        "build_time_s": build_time,
+        "compiled": plant is not dynamics,
         "integrator": counters,
     }
     if solver_error is not None:
