@@ -264,7 +264,7 @@ def test_frozen() -> None:
     {"mbc.cg_offset_x": 0, "mbc.cg_offset_y": 0}, {"mbc.cg_offset_x": -0.2,
                                                     "mbc.cg_offset_y": -0.1},
     {"terrain.friction_angle_deg": 89.9}, {"mbc.track_length": 7.6},
-    {"mbc.rear_pin_offset": 3.8}, {"dolly.travel_max": 3.8}, {"n_mbc": 2}, {"n_mbc": MAX_MBC},
+    {"mbc.rear_pin_offset": 3.8}, {"dolly.travel_max": 3.8}, {"n_mbc": 2}, {"n_mbc": 32},
     {"tail": True}, {"pig.length": 3.9},  # 3.2 + 3.9 + 0.5 = 7.6: just reaches
 ])
 def test_valid_extremes_accepted(changes: dict[str, object]) -> None:
@@ -482,7 +482,8 @@ def test_dataclass_validation(cls: type, kwargs: dict[str, object], field_name: 
 def test_ints_become_floats_and_model_params_checks() -> None:
     p = load_params(MODELS / "chs_3mbc.toml")
     s = SmoothingParams(velocity=1, force=2, dolly_velocity=1)
-    assert isinstance(s.velocity, float) and s == SmoothingParams(1.0, 2.0, 1.0)
+    assert isinstance(s.velocity, float) and s == SmoothingParams(velocity=1.0, force=2.0,
+                                                                  dolly_velocity=1.0)
     with pytest.raises(ParameterError, match="mbcs"):
         p.replace(mbcs=p.mbcs[:2])
     with pytest.raises(ParameterError, match="n_mbc"):

@@ -53,6 +53,7 @@ from chs_ocp.config.errors import InputFileError, read_toml
 from chs_ocp.config.params import (
     MAX_MBC,
     DollyParams,
+    FormulationParams,
     MBCParams,
     ModelParams,
     PigParams,
@@ -120,7 +121,7 @@ class ModelFile(BaseModel):
     model_config = TABLE_CONFIG
 
     name: str = option("human-readable model name")
-    n_mbc: int = integer("number of MBCs N", ge=1, le=MAX_MBC)
+    n_mbc: int = integer("number of MBCs N", ge=1, le=MAX_MBC, usual=(1, 8))
     tail: bool = option("true: the last pig rides a dolly on a fixed belt tailpiece")
     terrain: TerrainParams = table("the floor (eqs. 4.1, 4.18, 4.19), or the path of a terrain "
                                    "preset relative to the model file")
@@ -130,6 +131,8 @@ class ModelFile(BaseModel):
     pig: PigParams = table("piggyback conveyor (eqs. 4.30-4.41)")
     dolly: DollyParams = table("dolly and its end zones (sec. 4.4)")
     smoothing: SmoothingParams = table("scales of the smooth sign/abs")
+    formulation: FormulationParams = table("contact formulation (default: the seed's)",
+                                           default_factory=FormulationParams)
 
     @model_validator(mode="after")
     def _indices(self) -> ModelFile:
@@ -154,7 +157,7 @@ class TerrainPreset(BaseModel):
     terrain: TerrainParams = table("the floor (eqs. 4.1, 4.18, 4.19)")
 
 
-_TABLES = ("terrain", "mbc", "pig", "dolly", "smoothing")
+_TABLES = ("terrain", "mbc", "pig", "dolly", "smoothing", "formulation")
 _TOP_SCALARS = ("name", "n_mbc", "tail")
 _OVERRIDABLE = (*_TOP_SCALARS, "terrain",
                 *(f"{t}.{k}" for t in _TABLES for k in fields_of(ModelFile.model_fields[t]
@@ -262,7 +265,7 @@ class _Loader:
             params = ModelParams(name=file.name, n_mbc=file.n_mbc, tail=file.tail,
                                  terrain=file.terrain, mbcs=tuple(mbcs), pig=file.pig,
                                  dolly=file.dolly, smoothing=file.smoothing,
-                                 source=self.source)
+                                 formulation=file.formulation, source=self.source)
         except ParameterError as exc:
             raise self.error(exc.fields, exc.detail) from None
         for key, detail in unusual_values(file):

@@ -3,14 +3,15 @@
 :class:`MPCOptions` are the typed, validated options of :class:`chs_ocp.mpc.controller.NMPC`;
 :func:`solver_options` turns them into a CasADi ``nlpsol`` plugin and its options (IPOPT to
 convergence with warm-start settings; ``sqpmethod`` with a QP solver, one iteration for the
-real-time iteration); :func:`compile_options` adds JIT compilation with the system C compiler
-when one exists; :func:`accepted` decides whether a solve's result may be applied.
+real-time iteration); :func:`compile_options` says whether the program's derivative functions
+run as compiled C (:func:`chs_ocp.sim.codegen.compiled_nlpsol`: compiled once with the system
+C compiler, then loaded from the cache of :mod:`chs_ocp.sim.codegen` in milliseconds);
+:func:`accepted` decides whether a solve's result may be applied.
 """
 
 from __future__ import annotations
 
 import math
-import shutil
 import warnings
 from dataclasses import dataclass
 from enum import StrEnum
@@ -20,9 +21,11 @@ import numpy as np
 from pydantic import model_validator
 
 from chs_ocp.config.declare import RuleError, choice, declared, integer, option, quantity, table
+from chs_ocp.config.params import SPEED_MAX
 from chs_ocp.mpc.program import MPCWeights
+from chs_ocp.sim.codegen import DEFAULT_FLAGS, find_compiler
 
-__all__ = ["PREDICTION_MAX", "SPEED_MAX", "MPCOptions", "MPCStructure", "StepRecord",
+__all__ = ["PREDICTION_MAX", "MPCOptions", "MPCStructure", "StepRecord",
            "accepted", "compile_options", "solver_options"]
 
 
@@ -32,10 +35,6 @@ class MPCStructure(StrEnum):
     CENTRALIZED = "centralized"
     DECENTRALIZED = "decentralized"
 
-
-SPEED_MAX = 5.0
-"""Largest speed of a crawler train [m/s] (18 km/h): reference speeds and track-speed
-limits."""
 
 PREDICTION_MAX = 120.0
 """Longest prediction, ``horizon * period`` [s] (the kinematics are identified at one
@@ -82,7 +81,9 @@ class MPCOptions:
     soft : bool
         Slack-softened dolly and clearance constraints (default); False makes them hard.
     compile : str
-        ``"auto"``, ``"jit"`` or ``"none"`` (see the module docstring).
+        Compiled derivative functions of the program (cached C): ``"auto"`` (when a C
+        compiler exists), ``"jit"`` (required: an error without a compiler) or ``"none"``
+        (CasADi's virtual machine).
     weights : MPCWeights
         Cost weights.
     design_radius : float
@@ -117,8 +118,8 @@ class MPCOptions:
     max_iter: int = integer("iteration limit of a full solve", default=50, ge=1, le=10_000)
     soft: bool = option("slack-softened dolly and clearance constraints", default=True)
     compile: Literal["auto", "jit", "none"] = choice(
-        "JIT-compile with the system C compiler: auto (if there is one), jit (required) or "
-        "none", default="none")
+        "compiled and cached C of the program's derivatives: auto (if there is a C "
+        "compiler), jit (required) or none", default="none")
     weights: MPCWeights = table("cost weights", default_factory=MPCWeights)
     design_radius: float = quantity("m", "turn radius of the kinematics' identification",
                                     default=10.0, ge=0.5, le=1e4, usual=(2.0, 200.0))
@@ -169,20 +170,22 @@ class StepRecord:
 
 
 def compile_options(mode: str) -> dict:
-    """nlpsol options that JIT-compile the program's functions (empty if not compiling)."""
+    """Keyword arguments of :func:`chs_ocp.sim.codegen.compiled_nlpsol` for
+    ``MPCOptions.compile = mode``; empty for CasADi's virtual machine.
+
+    ``"none"``: empty. ``"auto"``: empty, with a ``RuntimeWarning``, if there is no C
+    compiler. ``"jit"`` without a C compiler raises ``RuntimeError``.
+    """
     if mode == "none":
         return {}
-    compiler = next((c for c in ("cc", "gcc", "clang") if shutil.which(c)), None)
-    if compiler is None:
+    if find_compiler() is None:
         if mode == "jit":
-            raise RuntimeError("MPCOptions.compile = 'jit' but no C compiler (cc, gcc, clang) "
-                               "is on PATH")
+            raise RuntimeError("MPCOptions.compile = 'jit' but no C compiler ($CC, cc, gcc, "
+                               "clang) is on PATH")
         warnings.warn("no C compiler on PATH: the NMPC runs in CasADi's virtual machine",
                       RuntimeWarning, stacklevel=3)
         return {}
-    return {"jit": True, "compiler": "shell",
-            "jit_options": {"compiler": compiler, "flags": ["-O1"], "verbose": False},
-            "jit_name": "chs_ocp_nmpc", "jit_temp_suffix": True}
+    return {"flags": DEFAULT_FLAGS}
 
 
 def solver_options(options: MPCOptions) -> tuple[str, dict]:

@@ -47,6 +47,7 @@ from pydantic import model_validator
 
 from chs_ocp.config.declare import RuleError, choice, declared, integer, option, quantity, table
 from chs_ocp.config.model_file import Overrides
+from chs_ocp.config.params import SPEED_MAX
 from chs_ocp.ocp.transcription import DirectCollocation, MultipleShooting, Transcription
 
 __all__ = ["MAX_GRID", "OcpOptions"]
@@ -55,7 +56,6 @@ MAX_GRID = 10_000
 """Most points of a transcription's grid: ``intervals * degree`` (collocation) or ``intervals *
 substeps`` (multiple shooting)."""
 
-_SPEED_MAX = 5.0  # [m/s] track and path speeds of a crawler train (18 km/h)
 
 
 @declared
@@ -134,7 +134,7 @@ class OcpOptions:
         default="pursuit")
     max_iter: int = integer("iteration limit of the solver", default=1000, ge=1, le=100_000)
     track_speed_max: float = quantity("m/s", "limit of the track speeds", default=1.0, gt=0.0,
-                                      le=_SPEED_MAX, usual=(0.1, 2.0))
+                                      le=SPEED_MAX, usual=(0.1, 2.0))
     track_accel_max: float = quantity("m/s^2", "limit of the track accelerations",
                                       default=0.5, gt=0.0, le=10.0, usual=(0.01, 2.0))
     margin: float = quantity("m", "turn: clearance to the pillar ribs", default=0.1, ge=0.0,
@@ -148,7 +148,7 @@ class OcpOptions:
     heading_tol_deg: float = quantity("deg", "turn: final heading error", default=5.0, gt=0.0,
                                       le=180.0, usual=(0.1, 30.0))
     speed: float = quantity("m/s", "turn: warm-start pure-pursuit speed; tracking: the speed",
-                            default=0.5, gt=0.0, le=_SPEED_MAX, usual=(0.05, 2.0))
+                            default=0.5, gt=0.0, le=SPEED_MAX, usual=(0.05, 2.0))
     distance: float = quantity("m", "straight_run: distance", default=20.0, gt=0.0, le=5000.0,
                                usual=(1.0, 1000.0))
     duration: float = quantity("s", "tracking: final time", default=60.0, gt=0.0, le=3600.0,

@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from chs_ocp.config.declare import declared, quantity
-from chs_ocp.config.params import GRAVITY
+from chs_ocp.config.params import GRAVITY, SPEED_MAX
 from chs_ocp.ocp.transcription import SemiExplicitDAE
 from chs_ocp.physics import mbc, smooth
 from chs_ocp.physics.model import Model
@@ -51,7 +51,8 @@ class TrackLimits:
         ``|dV_t/dt| <= acceleration`` [m/s^2].
     """
 
-    speed: float = quantity("m/s", "limit of the track speeds", default=1.0, gt=0.0, le=5.0)
+    speed: float = quantity("m/s", "limit of the track speeds", default=1.0, gt=0.0,
+                            le=SPEED_MAX)
     acceleration: float = quantity("m/s^2", "limit of the track accelerations", default=0.5,
                                    gt=0.0, le=10.0)
 
