@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
@@ -309,8 +309,9 @@ def trim(
     Returns
     -------
     Trim
-        Unpacks as ``(x, u)``: x (6N,) with MBC 1 at the origin moving along +x (the path
-        tangent), u (2N,) [m/s].
+        Unpacks as ``(x, u)``: x (nx,) with MBC 1 at the origin moving along +x (the path
+        tangent), u (2N,) [m/s]. For the relaxed formulation the trim of its seed model
+        (:meth:`Model.seed`) with the extra states at their fixed point: the same motion.
 
     Raises
     ------
@@ -320,6 +321,9 @@ def trim(
         beyond its travel limits), or a track speed exceeds ``max_track_speed``.
     """
     opts = options or TrimOptions()
+    if model.relaxed:  # the relaxed formulation has the seed's steady states, exactly
+        found = trim(model.seed(), speed, radius, options)
+        return replace(found, x=model.extend(found.x, found.u))
     if model.params.tail:
         raise ValueError("trim: a tail = true train (fixed tailpiece rail) has no steady motion")
     if not (math.isfinite(speed) and speed != 0.0):

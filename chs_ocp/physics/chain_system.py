@@ -38,6 +38,13 @@ from chs_ocp.physics import mbc, smooth
 from chs_ocp.physics.chain_names import link_outputs
 from chs_ocp.physics.dolly import end_zone_friction, pin_loads
 from chs_ocp.physics.kinematics import link_kinematics
+from chs_ocp.physics.relaxed import (
+    bristle,
+    lateral_rates,
+    n_extra_states,
+    relaxation_length,
+    slip_rate,
+)
 from chs_ocp.physics.terrain import TRACK_FORCE_OUTPUTS, TractionMethod, pressure, track_forces
 
 __all__ = ["ChainOptions", "ChainSystem"]
@@ -115,12 +122,15 @@ class ChainSystem:
         self.eps_v = 0.0 if options.exact else params.smoothing.velocity
         self.eps_f = 0.0 if options.exact else params.smoothing.force
         self.eps_d = 0.0 if options.exact else params.smoothing.dolly_velocity
-        self.x = ca.SX.sym("x", 6 * n)
+        self.relaxed = params.formulation.name == "relaxed" and not options.exact
+        self.plant = ca.SX.sym("x", 6 * n)
+        self.extra = ca.SX.sym("xe", n_extra_states(params) if self.relaxed else 0)
+        self.x = ca.vertcat(self.plant, self.extra)  # the state: plant, then extra states
         self.u = ca.SX.sym("u", 2 * n)
         self.s = ca.SX.sym("s", self.n_links)
         self.r = ca.SX.sym("r", self.n_links)
-        self.poses = [self.x[6 * j : 6 * j + 3] for j in range(n)]
-        self.nus = [self.x[6 * j + 3 : 6 * j + 6] for j in range(n)]
+        self.poses = [self.plant[6 * j : 6 * j + 3] for j in range(n)]
+        self.nus = [self.plant[6 * j + 3 : 6 * j + 6] for j in range(n)]
         self.rates = [_global_rates(q[2], nu) for q, nu in zip(self.poses, self.nus, strict=True)]
         self.rail = ca.DM(options.tail_rail)
         self.links = [self._link(j) for j in range(self.n_links)]
@@ -149,22 +159,49 @@ class ChainSystem:
             "s": s, "sd": sd, "ka": ka, "kb": kb, "k0": k0, "reach": reach,
             "e_D": e_d, "v_D": v_d,
             "mu": end_zone_friction(p.dolly, e_d),
-            "sign_v": smooth.sign(v_d, self.eps_d),
+            # the seed's smoothed Coulomb sign; the relaxed formulation's bristle instead
+            "sign_v": ca.SX(0) if self.relaxed else smooth.sign(v_d, self.eps_d),
             "weight": (p.dolly.mass + 0.5 * p.pig.mass) * GRAVITY,
         }
 
     def _ground(self, j: int, options: ChainOptions) -> dict:
         """Track forces of MBC ``j`` with its vertical pin and dolly loads."""
-        p = self.params
+        p, n = self.params, self.n
         m = p.mbcs[j]
         e_d = self.links[j - 1]["e_D"] if j > 0 else None
         sigma = pressure(m, m.mass * GRAVITY, pin_loads(p, j, e_d)).as_list()
-        fn = track_forces(p.terrain, m, self.eps_v, options.traction, options.gauss_nodes)
-        values = fn(self.nus[j], self.u[2 * j : 2 * j + 2], ca.vertcat(*sigma))
-        return dict(zip(TRACK_FORCE_OUTPUTS, values, strict=True))
+        fn = track_forces(p.terrain, m, self.eps_v, options.traction, options.gauss_nodes,
+                          self.relaxed)
+        inputs = [self.nus[j], self.u[2 * j : 2 * j + 2], ca.vertcat(*sigma)]
+        if self.relaxed:
+            rates = self.slip_rates(j)
+            slips = self.extra[2 * j : 2 * j + 2] + p.formulation.slip_damping_time * rates
+            inputs += [slips, self.extra[2 * (n + j) : 2 * (n + j) + 2]]
+        return dict(zip(TRACK_FORCE_OUTPUTS, fn(*inputs), strict=True))
+
+    def slip_rates(self, j: int):
+        """Relaxed: ``ds/dt`` of the two slip states of MBC ``j`` (right, left)."""
+        p, m = self.params, self.params.mbcs[j]
+        vx, omega = self.nus[j][0], self.nus[j][2]
+        ground = (vx + 0.5 * m.tread * omega, vx - 0.5 * m.tread * omega)
+        length = relaxation_length(p.formulation, m)
+        return ca.vertcat(*[slip_rate(self.u[2 * j + k], ground[k], self.extra[2 * j + k],
+                                      self.eps_v, length) for k in range(2)])
+
+    def bristles(self, magnitudes) -> tuple[list, list]:
+        """Relaxed: friction forces and bristle rates of the dollies for the normal-force
+        magnitudes ``|N|`` (:func:`chs_ocp.physics.relaxed.bristle`)."""
+        first = 4 * self.n
+        pairs = [bristle(self.params.formulation, self.extra[first + j], link["v_D"],
+                         link["mu"] * (magnitudes[j] + link["weight"]))
+                 for j, link in enumerate(self.links)]
+        return [f for f, _ in pairs], [zdot for _, zdot in pairs]
 
     def system(self, s, r):
-        """Assemble ``A w = b`` for the linearization ``|N_k| = s_k N_k + r_k``."""
+        """Assemble ``A w = b`` for the linearization ``|N_k| = s_k N_k + r_k``.
+
+        Relaxed: the dolly friction is the bristle force on the right-hand side, with the
+        capacities at ``|N_k| = r_k`` (``s`` unused)."""
         p, n = self.params, self.n
         a = ca.SX(self.size, self.size)
         b = ca.SX(self.size, 1)
@@ -191,6 +228,12 @@ class ChainSystem:
                 b[row] += fric * (r[j - 1] + link["weight"])
         for j, link in enumerate(self.links):
             self._link_rows(a, b, j, link, s[j], r[j])
+        if self.relaxed:
+            for j, force in enumerate(self.bristles(r)[0]):
+                theta_b = self.links[j]["theta_b"]
+                if not self.links[j]["tail"]:
+                    b[9 * (j + 1)] += force  # on MBC j+1 along its axis
+                b[9 * j + 6 : 9 * j + 8] -= force * ca.vertcat(ca.cos(theta_b), ca.sin(theta_b))
         return a, b
 
     def _link_rows(self, a, b, j, link, s_j, r_j) -> None:
@@ -231,14 +274,19 @@ class ChainSystem:
             a[row + 5, col + 5] = -1.0
 
     def solve(self, iterations: int):
-        """Unknown vector of the smoothed model after ``iterations`` Newton solves."""
+        """Unknown vector of the smoothed model after ``iterations`` Newton solves (relaxed:
+        fixed-point solves, the bristle capacities at the previous ``|N|``)."""
         s = ca.DM.zeros(self.n_links)
         r = ca.DM.zeros(self.n_links)
         w = w_prev = None
         for _ in range(iterations if self.n_links else 1):
             w_prev = w
+            self.magnitudes = r  # the |N| of the relaxed capacities of this solve
             w = _solve(*self.system(s, r))
             normal_forces = self.normal_forces(w)
+            if self.relaxed:
+                r = smooth.abs_(normal_forces, self.eps_f)
+                continue
             s = smooth.abs_slope(normal_forces, self.eps_f)
             r = smooth.abs_(normal_forces, self.eps_f) - s * normal_forces
         if w_prev is None:
@@ -252,12 +300,25 @@ class ChainSystem:
         return ca.vertcat(*[w[9 * j + 3 + 4] for j in range(self.n_links)])
 
     def xdot(self, w):
-        """State derivative from the unknown vector."""
+        """State derivative from the unknown vector (then the extra states' rates)."""
         parts = []
         for j in range(self.n):
             parts += mbc.pose_rates(self.poses[j][2], self.nus[j])
             parts.append(w[9 * j : 9 * j + 3])
+        if self.relaxed:
+            parts += self._extra_rates()
         return ca.vertcat(*parts)
+
+    def _extra_rates(self) -> list:
+        """Rates of the slips, the filtered sliding velocities and the bristles."""
+        p, n, xe = self.params, self.n, self.extra
+        slips, lateral = [], []
+        for j in range(n):
+            slips += ca.vertsplit(self.slip_rates(j))
+            vy, omega = self.nus[j][1], self.nus[j][2]
+            lateral += lateral_rates(vy, omega, xe[2 * (n + j)], xe[2 * (n + j) + 1],
+                                     p.formulation.lateral_time)
+        return [*slips, *lateral, *self.bristles(self.magnitudes)[1]]
 
     def output_values(self, w, residual) -> list:
         """Values of :func:`chs_ocp.physics.chain_names.output_names`, in order."""
@@ -265,9 +326,9 @@ class ChainSystem:
         for j, link in enumerate(self.links):
             forces = w[9 * j + 3 : min(9 * j + 9, self.size)]
             normal_force = forces[4]
-            friction = link["sign_v"] * link["mu"] * (
-                smooth.abs_(normal_force, self.eps_f) + link["weight"]
-            )
+            friction = (self.bristles(self.magnitudes)[0][j] if self.relaxed else
+                        link["sign_v"] * link["mu"] * (smooth.abs_(normal_force, self.eps_f)
+                                                       + link["weight"]))
             by_name = {
                 "theta_P": link["s"][1], "e_D": link["e_D"], "v_D": link["v_D"],
                 "N": normal_force, "mu_D": link["mu"], "f_D": friction,

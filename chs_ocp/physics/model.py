@@ -15,6 +15,7 @@ from chs_ocp.config.model_file import ModelFileError, load_params
 from chs_ocp.config.params import GRAVITY, ModelParams
 from chs_ocp.physics import chain
 from chs_ocp.physics.chain import ChainFunctions, ChainOptions, pin_loads
+from chs_ocp.physics.relaxed import extra_state_names, n_extra_states, steady_extras
 from chs_ocp.physics.terrain import min_end_pressure
 
 ModelOptions = ChainOptions
@@ -54,9 +55,21 @@ class Model:
         return self.params.n_mbc
 
     @property
-    def nx(self) -> int:
-        """State dimension 6N."""
+    def relaxed(self) -> bool:
+        """True for the relaxed formulation (extra states after the plant's; the exact
+        oracle, :meth:`exact`, is always the seed's equations)."""
+        return self.params.formulation.name == "relaxed" and not self.options.exact
+
+    @property
+    def n_plant(self) -> int:
+        """Dimension of the plant state, 6N (the MBC poses and velocities)."""
         return 6 * self.n_mbc
+
+    @property
+    def nx(self) -> int:
+        """State dimension: 6N, plus the extra states of the relaxed formulation
+        (:mod:`chs_ocp.physics.relaxed`: ``4N + n_dollies``)."""
+        return self.n_plant + (n_extra_states(self.params) if self.relaxed else 0)
 
     @property
     def nu(self) -> int:
@@ -65,8 +78,10 @@ class Model:
 
     @property
     def state_names(self) -> tuple[str, ...]:
-        """``X_1, Y_1, theta_1, vx_1, vy_1, omega_1, X_2, ...``."""
-        return chain.state_names(self.n_mbc)
+        """``X_1, Y_1, theta_1, vx_1, vy_1, omega_1, X_2, ...`` (then, relaxed, ``s_R_1,
+        s_L_1, ..., vyf_1, wf_1, ..., z_2, ...``)."""
+        extra = extra_state_names(self.params) if self.relaxed else ()
+        return (*chain.state_names(self.n_mbc), *extra)
 
     @property
     def input_names(self) -> tuple[str, ...]:
@@ -83,7 +98,8 @@ class Model:
         return _built(self.params, self.options)
 
     def dynamics(self) -> ca.Function:
-        """``xdot = f(x, u)``: named inputs ``'x'`` (6N), ``'u'`` (2N), output ``'xdot'``."""
+        """``xdot = f(x, u)``: named inputs ``'x'`` (:attr:`nx`), ``'u'`` (2N),
+        output ``'xdot'``."""
         return self.functions().dynamics
 
     def outputs(self) -> ca.Function:
@@ -93,6 +109,13 @@ class Model:
     def exact(self) -> Model:
         """The same model with exact (non-smoothed) sign and abs everywhere."""
         return replace(self, options=replace(self.options, exact=True))
+
+    def seed(self) -> Model:
+        """The same model with the seed's contact formulation (no extra states)."""
+        if self.params.formulation.name == "seed":
+            return self
+        seed = replace(self.params.formulation, name="seed")
+        return replace(self, params=self.params.replace(formulation=seed))
 
     def with_options(self, **changes) -> Model:
         """A copy with some :class:`ModelOptions` fields changed."""
@@ -137,8 +160,9 @@ class Model:
 
         Returns
         -------
-        numpy.ndarray, shape (6N,)
-            State vector.
+        numpy.ndarray, shape (nx,)
+            State vector (relaxed: the extra states at their fixed point with the tracks
+            running at the ground speed, :meth:`extend`).
         """
         dolly = self.params.dolly
         if e_d is None:
@@ -166,7 +190,27 @@ class Model:
             if j > 0:
                 centre = centre - spacings[j - 1] * direction
             state += [centre[0], centre[1], theta, speed, 0.0, 0.0]
-        return np.array(state)
+        return self.extend(np.array(state), np.full(self.nu, float(speed)))
+
+    def extend(self, x, u) -> np.ndarray:
+        """The full state from a plant state: the extra states at their fixed point.
+
+        Parameters
+        ----------
+        x : array_like, shape (6N,) or (nx,)
+            Plant state (a full state is returned unchanged).
+        u : array_like, shape (2N,)
+            Track speeds the extra states are at rest for [m/s].
+
+        Returns
+        -------
+        numpy.ndarray, shape (nx,)
+            ``x`` followed by :func:`chs_ocp.physics.relaxed.steady_extras` (relaxed only).
+        """
+        x = np.asarray(x, dtype=float).ravel()
+        if not self.relaxed or x.size == self.nx:
+            return x
+        return np.concatenate([x, steady_extras(self.params, x, u)])
 
     def check_state(self, x) -> str | None:
         """Report a geometrically impossible state, or ``None`` if the state is valid.
@@ -176,7 +220,7 @@ class Model:
 
         Parameters
         ----------
-        x : array_like, shape (6N,)
+        x : array_like, shape (nx,)
             State.
         """
         if self.n_mbc == 1 and not self.params.tail:

@@ -146,6 +146,7 @@ def tractive_effort(
     eps: float,
     method: TractionMethod = "closed_form",
     gauss_nodes: int = 16,
+    slip=None,
 ):
     """Tractive effort of one track with slip (eqs. 4.12-4.17).
 
@@ -168,6 +169,10 @@ def tractive_effort(
         Closed form of the integral (default, exact), or Gauss-Legendre quadrature.
     gauss_nodes : int
         Number of quadrature nodes for ``method="gauss"``.
+    slip : casadi.SX, optional
+        The signed slip ``(V_t - V) / sqrt(V_t^2 + eps^2)`` given instead of computed from
+        ``vt`` and ``v``: the slip state of the relaxed formulation
+        (:mod:`chs_ocp.physics.relaxed`), whose fixed point is this quasi-static slip.
 
     Returns
     -------
@@ -191,8 +196,11 @@ def tractive_effort(
     tan_phi = math.tan(terrain.friction_angle)
     a = terrain.cohesion + sigma0 * tan_phi
     b = sigma1 * tan_phi
-    vs = vt - v
-    rate = length / (terrain.shear_modulus * smooth.abs_floor(vt, eps))  # z per unit |vs|
+    if slip is None:
+        vs = vt - v
+        rate = length / (terrain.shear_modulus * smooth.abs_floor(vt, eps))  # z per unit |vs|
+    else:  # the same products vs * rate and |vs| * rate from the slip state
+        vs, rate = slip, length / terrain.shear_modulus
     blend = smooth.sign(vt, eps)
     if method == "closed_form":
         q1, q2 = shear_kernels(rate * ca.fabs(vs))
@@ -226,6 +234,7 @@ def track_forces(
     eps: float,
     method: TractionMethod = "closed_form",
     gauss_nodes: int = 16,
+    relaxed: bool = False,
 ) -> ca.Function:
     """Build the track-terrain forces of one MBC as a named ``casadi.Function``.
 
@@ -237,6 +246,11 @@ def track_forces(
         Velocity smoothing scale [m/s] of every sign/abs; 0 builds the exact model.
     method, gauss_nodes
         Traction integral evaluation, see :func:`tractive_effort`.
+    relaxed : bool
+        The relaxed formulation (:mod:`chs_ocp.physics.relaxed`): two more inputs, ``slip =
+        [s_R, s_L]`` (the slip states, used by the traction instead of the quasi-static slip)
+        and ``lateral = [v_yf, omega_f]`` (the sliding velocities behind the lateral
+        compliance, used by ``F_lat`` and ``M_r`` instead of ``v_y, omega``).
 
     Returns
     -------
@@ -266,24 +280,29 @@ def track_forces(
     v = ca.SX.sym("v", 3)
     vt = ca.SX.sym("Vt", 2)
     sigma = ca.SX.sym("sigma", 4)
+    slips = ca.SX.sym("slip", 2) if relaxed else None
+    lateral = ca.SX.sym("lateral", 2) if relaxed else None
     vx, vy, omega = v[0], v[1], v[2]
     length, width, half_tread = mbc.track_length, mbc.track_width, 0.5 * mbc.tread
     ground = {"R": vx + omega * half_tread, "L": vx - omega * half_tread}
     tracks = {"R": (vt[0], sigma[0], sigma[1]), "L": (vt[1], sigma[2], sigma[3])}
     out = {}
-    for side, (track_speed, s0, s1) in tracks.items():
+    for k, (side, (track_speed, s0, s1)) in enumerate(tracks.items()):
         speed = ground[side]
+        slip = None if slips is None else slips[k]
         out[f"F_{side}"] = tractive_effort(
-            terrain, mbc, s0, s1, track_speed, speed, eps, method, gauss_nodes
+            terrain, mbc, s0, s1, track_speed, speed, eps, method, gauss_nodes, slip
         )
         load = width * length * s0  # w int sigma dx [N]
         out[f"R_{side}"] = terrain.mu_x * load * smooth.sign(speed, eps)  # eq. 4.18
         forward = ca.if_else(track_speed >= 0, 1.0, -1.0)
-        out[f"slip_{side}"] = forward * (track_speed - speed) / smooth.abs_floor(track_speed, eps)
+        quasi = (track_speed - speed) / smooth.abs_floor(track_speed, eps)
+        out[f"slip_{side}"] = forward * (quasi if slip is None else slip)
         out[f"V_{side}"] = speed
     p0 = width * (sigma[0] + sigma[2])
     p1 = width * (sigma[1] + sigma[3])
-    g0, g1, g2 = smooth.sign_moments(vy, omega * length, eps)
+    sliding_vy, sliding_omega = (vy, omega) if lateral is None else (lateral[0], lateral[1])
+    g0, g1, g2 = smooth.sign_moments(sliding_vy, sliding_omega * length, eps)
     out["F_lat"] = -terrain.mu_y * length * (p0 * g0 + p1 * length * g1)
     out["M_r"] = -terrain.mu_y * length**2 * (p0 * g1 + p1 * length * g2)
     turning = ca.fabs(omega) > 0
@@ -291,13 +310,11 @@ def track_forces(
     d = ca.fmin(ca.fmax(-vy / omega_safe, -0.5 * length), 0.5 * length)  # eq. 4.22
     out["d"] = ca.if_else(turning, d, 0.0)
     out["R_t"] = ca.if_else(turning, ca.sqrt(vx**2 + vy**2) / ca.fabs(omega_safe), ca.inf)
-    return ca.Function(
-        "track_forces",
-        [v, vt, sigma],
-        [out[name] for name in TRACK_FORCE_OUTPUTS],
-        ["v", "Vt", "sigma"],
-        list(TRACK_FORCE_OUTPUTS),
-    )
+    inputs, names = [v, vt, sigma], ["v", "Vt", "sigma"]
+    if relaxed:
+        inputs, names = [*inputs, slips, lateral], [*names, "slip", "lateral"]
+    return ca.Function("track_forces", inputs, [out[name] for name in TRACK_FORCE_OUTPUTS],
+                       names, list(TRACK_FORCE_OUTPUTS))
 
 
 def min_end_pressure(mbc: MBCParams, weight: float, vertical_loads=()) -> float:

@@ -1,0 +1,211 @@
+"""The relaxed contact formulation (issue 12): the seed's steady states, without the stiffness.
+
+Checks: its fixed points are the seed's trims exactly (straight, turning both ways, reversing,
+dollies near an end zone); the extra states' fixed points are the seed's quasi-static slip
+(4.14) and sliding velocities; the fast modes of the seed's smoothed contacts are gone from
+the Jacobian's spectrum (straight, turn, at rest with the tracks stopped, dollies in an end
+zone) while the seed's are there; the dolly bristle gives the exact Coulomb force (sec. 4.4,
+end-zone coefficient) when sliding and holds a force below its capacity without drift; RK4 at
+a 20 ms step reproduces a tight CVODES run, where the seed's formulation needs sub-millisecond
+steps.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import chs_ocp as chs
+from chs_ocp.config.model_file import ModelFileError
+from chs_ocp.control.steady import rk4_step_limit
+from chs_ocp.control.trim import TrimOptions, trim
+from chs_ocp.physics import smooth
+from chs_ocp.physics.relaxed import bristle
+from chs_ocp.sim.integrators import SimOptions
+
+MODEL = Path(__file__).resolve().parents[1] / "models" / "chs_3mbc.toml"
+RELAXED = {"formulation.name": "relaxed"}
+
+
+@pytest.fixture(scope="module")
+def relaxed():
+    return chs.load_model(MODEL, overrides=RELAXED)
+
+
+def _eigenvalues(model, x, u) -> np.ndarray:
+    z = ca.SX.sym("x", model.nx)
+    jac = ca.Function("df_dx", [z], [ca.jacobian(model.dynamics()(z, u), z)])
+    return np.linalg.eigvals(np.asarray(jac(x), dtype=float))
+
+
+def test_shipped_models_and_old_files_keep_the_seed_formulation(relaxed):
+    seed = chs.load_model(MODEL)
+    assert seed.params.formulation.name == "seed" and seed.nx == 18 and not seed.relaxed
+    assert relaxed.nx == 18 + 4 * 3 + 2 and relaxed.state_names[18:21] == (
+        "s_R_1", "s_L_1", "s_R_2")
+    assert relaxed.state_names[-2:] == ("z_2", "z_3") and relaxed.seed() == seed
+
+
+@pytest.mark.parametrize(("speed", "radius", "e_d"), [
+    (0.5, math.inf, None), (0.5, 12.0, None), (0.5, -12.0, None), (0.3, 30.0, 0.6),
+    (-0.3, 20.0, None), (0.8, 50.0, 3.3),
+], ids=["straight", "left-12", "right-12", "left-30-near-end-zone", "reverse", "end-zone"])
+def test_steady_states_are_the_seeds(relaxed, speed, radius, e_d):
+    """At the seed's trim, extended by the extra states' fixed points, every rate of the relaxed
+    formulation is the seed's (its velocity rates vanish: a steady state of both)."""
+    seed = relaxed.seed()
+    found = trim(seed, speed, radius, TrimOptions(e_d=e_d))
+    x = relaxed.extend(found.x, found.u)
+    rates = np.asarray(relaxed.dynamics()(x, found.u), dtype=float).ravel()
+    seed_rates = np.asarray(seed.dynamics()(found.x, found.u), dtype=float).ravel()
+    np.testing.assert_allclose(rates[:18], seed_rates, rtol=0, atol=1e-9)
+    assert np.max(np.abs(rates[18:])) < 1e-12
+    velocity_rows = [6 * j + k for j in range(3) for k in (3, 4, 5)]
+    assert np.max(np.abs(rates[velocity_rows])) < 1e-8
+    # the relaxed model's own trim is the same motion
+    own = trim(relaxed, speed, radius, TrimOptions(e_d=e_d))
+    np.testing.assert_allclose(own.x, x, atol=1e-12)
+
+
+def test_extra_fixed_points_are_the_seeds_slip_and_velocities(relaxed):
+    found = trim(relaxed.seed(), 0.5, 12.0)
+    x = relaxed.extend(found.x, found.u)
+    out = relaxed.seed().outputs()(found.x, found.u)
+    names = relaxed.seed().output_names
+    for i in range(3):
+        for k, side in enumerate("RL"):
+            seed_slip = float(out[names.index(f"slip_{side}_{i + 1}")])
+            assert x[18 + 2 * i + k] == pytest.approx(seed_slip, rel=1e-12, abs=1e-15)
+        assert tuple(x[24 + 2 * i : 26 + 2 * i]) == tuple(found.x[6 * i + 4 : 6 * i + 6])
+    np.testing.assert_array_equal(x[30:], 0.0)
+
+
+def _stiff_states(model):
+    """(name, x, u) of the four states of issue 12 for ``model`` (plant states, extended)."""
+    straight = trim(model.seed(), 0.5)
+    turn = trim(model.seed(), 0.5, 12.0)
+    end_zone = trim(model.seed(), 0.5, math.inf, TrimOptions(e_d=0.55))
+    rest = model.seed().initial_state()
+    zero = np.zeros(model.nu)
+    return [("straight", straight.x, straight.u), ("turn", turn.x, turn.u),
+            ("rest", rest, zero), ("end zone", end_zone.x, end_zone.u)]
+
+
+def test_the_stiff_modes_are_gone(relaxed):
+    """The seed's smoothed contacts have modes below -1000 1/s (RK4 stable only below
+    ~1 ms); the relaxed formulation has none faster than ~100 1/s (RK4 stable beyond 20 ms)
+    in the same states."""
+    seed = relaxed.seed()
+    for name, x, u in _stiff_states(relaxed):
+        seed_eigs = _eigenvalues(seed, x, u)
+        relaxed_eigs = _eigenvalues(relaxed, relaxed.extend(x, u), u)
+        assert np.max(np.abs(seed_eigs)) > 1000.0, name
+        assert rk4_step_limit(seed_eigs) < 2e-3, name
+        assert np.max(np.abs(relaxed_eigs)) < 150.0, (name, np.max(np.abs(relaxed_eigs)))
+        assert rk4_step_limit(relaxed_eigs) > 0.02, name
+
+
+def test_bristle_slides_with_the_exact_coulomb_force(relaxed):
+    """Steady sliding (``zdot = 0``): ``f = sign(v_D) F_c``, no smoothing scale."""
+    z, v, capacity = ca.SX.sym("z"), ca.SX.sym("v"), ca.SX.sym("F_c")
+    force, zdot = bristle(relaxed.params.formulation, z, v, capacity)
+    fn = ca.Function("b", [z, v, capacity], [force, zdot])
+    sigma0 = relaxed.params.formulation.rail_stiffness
+    for speed in (1e-6, 0.01, 0.3, -0.2):
+        for cap in (500.0, 2943.0, 2e4):
+            f, rate = (float(r) for r in fn(math.copysign(cap / sigma0, speed), speed, cap))
+            assert rate == pytest.approx(0.0, abs=1e-15)
+            assert f == pytest.approx(math.copysign(cap, speed), rel=1e-14)
+
+
+def _dolly_on_rail(law: str, formulation, capacity: float, load: float, ripple: float,
+                   mass: float):
+    """A dolly of ``mass`` on its rail under a constant ``load`` plus a 1 Hz ripple (a
+    fraction of it): position, velocity and (bristle) deflection, with the seed's smoothed
+    Coulomb law at ``eps_d = 1e-4 m/s`` or the bristle."""
+    t, s = ca.SX.sym("t"), ca.SX.sym("s", 3)
+    push = load * (1.0 + ripple * ca.sin(2 * math.pi * t))
+    if law == "seed":
+        friction, zdot = smooth.sign(s[1], 1e-4) * capacity, 0.0
+    else:
+        friction, zdot = bristle(formulation, s[2], s[1], capacity)
+    rhs = ca.vertcat(s[1], (push - friction) / mass, zdot)
+    return ca.integrator("dolly", "cvodes", {"x": s, "t": t, "ode": rhs}, 0.0,
+                         [10.0, 600.0], {"reltol": 1e-10, "abstol": 1e-12,
+                                                      "max_num_steps": 10**7})
+
+
+@pytest.mark.parametrize(("ratio", "ripple"), [(0.5, 0.0), (0.9, 0.0), (0.2, 0.2)])
+def test_a_sticking_dolly_does_not_drift(relaxed, ratio, ripple):
+    """Under a constant force below its capacity, or a rippling one that stays below the
+    breakaway deflection (0.3 of the sliding one), the bristle holds the dolly: drift over 10
+    minutes below 1 mm; the seed's smoothed Coulomb law creeps centimetres. (A load cycling
+    above the breakaway ratchets the dolly along: pre-sliding creep, docs/formulation.md.)"""
+    params = relaxed.params
+    mass = params.dolly.mass + 0.5 * params.pig.mass
+    capacity = params.dolly.friction * mass * 9.80665
+    drift = {}
+    for law in ("seed", "relaxed"):
+        fn = _dolly_on_rail(law, params.formulation, capacity, ratio * capacity, ripple, mass)
+        start = np.array([0.0, 0.0, ratio * capacity / params.formulation.rail_stiffness])
+        xf = np.asarray(fn(x0=start)["xf"], dtype=float)
+        drift[law] = abs(xf[0, 1] - xf[0, 0])
+    assert drift["relaxed"] < 1e-3 and drift["seed"] > 1e-2, drift
+
+
+def test_rk4_at_20_ms_reproduces_cvodes(relaxed):
+    """A 20 s turn entry of the 3-MBC train: fixed-step RK4 at 20 ms agrees with CVODES at
+    1e-10 to 1e-4 m; the seed's formulation at the same step is off by decimetres (its
+    stable step is below 1 ms)."""
+    def schedule(t, x):
+        k = min(max((t - 2.0) / 10.0, 0.0), 1.0)
+        return np.array([0.5 * (1 + 0.05 * k), 0.5 * (1 - 0.05 * k)] * 3)
+
+    errors = {}
+    for model in (relaxed, relaxed.seed()):
+        x0 = model.initial_state(speed=0.5)
+        ref = chs.simulate(model, x0, schedule, 20.0, dt=0.02,
+                           options=SimOptions(reltol=1e-10, abstol=1e-10))
+        rk4 = chs.simulate(model, x0, schedule, 20.0, dt=0.02, method="rk4",
+                           options=SimOptions(substeps=1))
+        assert ref.success
+        positions = [6 * j + k for j in range(3) for k in (0, 1)]
+        errors[model.relaxed] = (np.inf if not rk4.success else
+                                 float(np.max(np.abs(rk4.x[-1, positions]
+                                                     - ref.x[-1, positions]))))
+    assert errors[True] < 1e-4 and errors[False] > 1e-2, errors
+
+
+@pytest.mark.parametrize(("key", "value", "detail"), [
+    ("formulation.name", "lugre", "must be one of 'seed' or 'relaxed'"),
+    ("formulation.rail_stiffness", 0.0, "must be >= 1000 [N/m]"),
+    ("formulation.relaxation_length", -1.0, "must be >= 0.01 [m]"),
+    ("formulation.lateral_time", 0.0, "must be >= 0.0001 [s]"),
+])
+def test_bad_formulation_values_name_the_key(key, value, detail):
+    with pytest.raises(ModelFileError) as info:
+        chs.load_model(MODEL, overrides={key: value})
+    assert f"key '{key}'" in str(info.value) and detail in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_tail_dolly_bristle_on_the_rail():
+    """With a tail, the last pig's dolly slides on the fixed rail: a bristle state of its own
+    (``z_4``); at rest nothing moves, and a 5 s start follows the seed's within 1 cm (the
+    speeds within 0.03 m/s: the slip builds up over the relaxation length)."""
+    model = chs.load_model(MODEL, overrides={**RELAXED, "tail": True}).with_tail_rail(
+        -40.0, 0.0, 0.0)
+    seed = model.seed()
+    assert model.nx == seed.nx + 4 * 3 + 3 and model.state_names[-1] == "z_4"
+    x0 = model.initial_state()
+    rest = np.asarray(model.dynamics()(x0, np.zeros(6)), dtype=float)
+    assert np.max(np.abs(rest)) < 1e-12
+    runs = [chs.simulate(m, m.initial_state(), [0.3, 0.3] * 3, 5.0) for m in (model, seed)]
+    assert all(r.success for r in runs)
+    positions = [6 * j + k for j in range(3) for k in range(3)]
+    np.testing.assert_allclose(runs[0].x[-1, positions], runs[1].x[-1, positions], atol=1e-2)
+    np.testing.assert_allclose(runs[0].x[-1, :18], runs[1].x[-1], atol=3e-2)
