@@ -33,7 +33,7 @@ reported in one line without traceback; 130 interrupted (Ctrl-C; files already w
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import logging
 import os
 import sys
 import time
@@ -45,12 +45,12 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from chs_ocp.config.errors import InputFileError
-from chs_ocp.config.model_file import SchemaNotice, params_from_dict
-from chs_ocp.physics.model import Model, ModelOptions
+from chs_ocp.config.model_file import SchemaNotice
 from chs_ocp.runs.dispatch import run_scenario
+from chs_ocp.runs.saved import format_value, saved_model, summary_table
 from chs_ocp.runs.scenario import RunKind, load_scenario
 from chs_ocp.runs.schema import FILE_KINDS, schema_text
-from chs_ocp.sim.results import SUMMARY_FILE, Result, load_result
+from chs_ocp.sim.results import load_result
 from chs_ocp.viz.plots import plot_result
 from chs_ocp.viz.topview import ANIMATION_FILE, animate_result
 
@@ -186,7 +186,8 @@ class _StatusLine:
         self.stream = stream
 
     def __call__(self, *values: Any, **named: Any) -> None:
-        parts = [_format(v) for v in values] + [f"{k}={_format(v)}" for k, v in named.items()]
+        parts = [format_value(v) for v in values]
+        parts += [f"{k}={format_value(v)}" for k, v in named.items()]
         print("  ".join(parts), file=self.stream, flush=True)
 
 
@@ -200,7 +201,7 @@ def _show(args: argparse.Namespace) -> int:
     print(summary_table(result, directory))
     if result.kind == "linearization":
         return EXIT_OK
-    model = _model_of(result, directory)
+    model = saved_model(result, directory)
     mine = result.metadata.get("mine") or {}
     polygons = [*mine.get("pillars", []), *mine.get("barriers", [])] or None
     plot_result(result, model, directory, background=polygons)
@@ -222,81 +223,6 @@ def _schema(args: argparse.Namespace) -> int:
         raise UsageError(f"--out: {out} is a directory")
     out.write_text(text)  # an OSError (no such directory, not writable) is reported by main
     return EXIT_OK
-
-
-def _model_of(result: Result, directory: Path) -> Model:
-    """The model of a saved result, rebuilt from the parameters stored in its summary."""
-    metadata = result.metadata
-    if "model" not in metadata:
-        raise UsageError(f"{directory / SUMMARY_FILE}: key 'metadata.model' missing")
-    params = params_from_dict(metadata["model"],
-                              source=str(metadata.get("model_file", "<summary>")))
-    return Model(params=params, options=_options_of(metadata, directory))
-
-
-def _options_of(metadata: dict, directory: Path) -> ModelOptions:
-    """The model options stored in ``metadata["model_options"]`` (defaults if absent).
-
-    Lists (JSON) become tuples (e.g. ``tail_rail``); keys the current
-    :class:`chs_ocp.physics.chain.ChainOptions` does not know are ignored.
-    """
-    stored = metadata.get("model_options")
-    if stored is None:
-        return ModelOptions()
-    if not isinstance(stored, dict):
-        raise UsageError(f"{directory / SUMMARY_FILE}: key 'metadata.model_options' must be "
-                         f"a table, got {type(stored).__name__}")
-    known = {f.name for f in dataclasses.fields(ModelOptions)}
-    values = {k: tuple(v) if isinstance(v, list) else v for k, v in stored.items() if k in known}
-    try:
-        return ModelOptions(**values)
-    except (TypeError, ValueError) as exc:
-        raise UsageError(f"{directory / SUMMARY_FILE}: key 'metadata.model_options': "
-                         f"{exc}") from exc
-
-
-def _format(value: Any) -> str:
-    """Numbers with 4 significant digits, lists element-wise, None as '-'."""
-    if isinstance(value, list):
-        return ", ".join(_format(v) for v in value)
-    if isinstance(value, bool) or value is None:
-        return "-" if value is None else str(value)
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
-
-
-def summary_table(result: Result, directory: Path) -> str:
-    """The summary of a run as an aligned two-column text table.
-
-    Parameters
-    ----------
-    result : Result
-        A run (fresh or loaded).
-    directory : Path
-        Where its files are.
-
-    Returns
-    -------
-    str
-        Rows: directory, scenario, model, kind, success, message, the main solver
-        statistics, then every metric.
-    """
-    scenario = result.metadata.get("scenario") or {}
-    stats = result.stats
-    rows: list[tuple[str, Any]] = [
-        ("directory", str(directory)),
-        ("scenario", scenario.get("name")),
-        ("model", result.metadata.get("model_name")),
-        ("kind", result.kind),
-        ("success", result.success),
-        ("message", result.message or "-"),
-        *((key, stats[key]) for key in ("method", "stop_reason", "n_intervals", "wall_time_s",
-                                        "real_time_factor") if key in stats),
-        *result.metrics.items(),
-    ]
-    width = max(len(key) for key, _ in rows)
-    return "\n".join(f"{key:<{width}}  {_format(value)}" for key, value in rows)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -373,6 +299,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse has printed its usage message
         return EXIT_OK if exc.code == 0 else EXIT_BAD_INPUT
+    handler = logging.StreamHandler(sys.stderr)  # e.g. "compiling ... (about 10 s)"
+    handler.setFormatter(logging.Formatter("chs-ocp: %(message)s"))
+    logger = logging.getLogger("chs_ocp")
+    level = logger.level
+    if not getattr(args, "quiet", True):
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("always", SchemaNotice)
@@ -385,6 +318,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("chs-ocp: interrupted (files written so far are kept)", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
     return EXIT_BAD_INPUT
 
 

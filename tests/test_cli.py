@@ -158,14 +158,14 @@ def test_full_scenarios_complete_and_stay_valid(tmp_path, name):
 def test_show_rebuilds_the_model_with_its_options(tmp_path):
     """A tail train saved with its rail pose: ``show`` re-plots with the same rail."""
     from chs_ocp import load_model, load_result, simulate
-    from chs_ocp.cli import _model_of
+    from chs_ocp.runs.saved import saved_model
 
     model = load_model(ROOT / "models" / "chs_3mbc.toml", overrides={"tail": True})
     model = model.with_tail_rail(-5.0, 2.0, 0.3)
     simulate(model, model.initial_state(), [0.1] * 6, 0.2).save(tmp_path)
     meta = strict_json(tmp_path / "summary.json")["metadata"]
     assert meta["model_options"]["tail_rail"] == [-5.0, 2.0, 0.3]
-    rebuilt = _model_of(load_result(tmp_path), tmp_path)
+    rebuilt = saved_model(load_result(tmp_path), tmp_path)
     assert rebuilt.options == model.options and rebuilt.params == model.params
     assert main(["show", str(tmp_path)]) == EXIT_OK
     assert (tmp_path / "path.png").stat().st_size > 0
