@@ -110,16 +110,19 @@ def test_bad_input_leaves_an_older_result_untouched(tmp_path, capsys):
     assert {f.name: f.read_bytes() for f in out.iterdir()} == before
 
 
-@pytest.mark.parametrize(("items", "key"), [
-    (["mpc.t_final=-5"], "mpc.t_final"),
-    (["ocp.problem='turn'", "ocp.intervals=0"], "ocp.intervals"),
-], ids=["mpc", "ocp"])
-def test_tables_the_run_does_not_use_are_validated_too(items, key, tmp_path, capsys):
+@pytest.mark.parametrize(("items", "key", "scenario"), [
+    (["mpc.t_final=-5"], "mpc.t_final", SCENARIO),
+    (["ocp.problem='turn'", "ocp.intervals=0"], "ocp.intervals", SCENARIO),
+    (["ocp.intervals=10000000"], "ocp.problem", ROOT / "problems" / "open_loop_turn.toml"),
+], ids=["mpc", "ocp", "ocp-created-by-set"])
+def test_tables_the_run_does_not_use_are_validated_too(items, key, scenario, tmp_path,
+                                                         capsys):
     """A simulate run with a bad [mpc] or [ocp] value (set on the command line): exit 2, one
-    line naming the key and the --set, nothing written."""
+    line naming the key and the --set (also for a key missing from a table that the --set
+    created), nothing written."""
     out = tmp_path / "out"
     sets = [arg for item in items for arg in ("--set", item)]
-    assert main(["simulate", str(SCENARIO), "--out", str(out), "--quiet", *sets]) \
+    assert main(["simulate", str(scenario), "--out", str(out), "--quiet", *sets]) \
         == EXIT_BAD_INPUT
     err = one_line_error(capsys)
     assert f"key '{key}'" in err and "(--set)" in err

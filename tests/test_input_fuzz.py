@@ -1,10 +1,12 @@
 """Mutated model and scenario files: a valid load or the project's input error, nothing else.
 
 Property-based (hypothesis, derandomized so that the run is reproducible): every shipped model
-and scenario file is mutated at a random key (a value replaced by an implausible number, a
-wrong type, an empty table; a key deleted or added) or in its bytes (not UTF-8, cut short), then
-loaded. The load must either succeed or raise the file's :class:`InputFileError` with a
-one-line message naming the file; any other exception, or a hang (pytest-timeout), fails.
+file, terrain preset and scenario file is mutated at a random key (a value replaced by an
+implausible number, a wrong type, an empty table; a key deleted or added) or in its bytes (not
+UTF-8, cut short), then loaded (a mutant preset through a copy of ``models/chs_3mbc.toml``
+that names it). The load must either succeed or raise the file's :class:`InputFileError` with
+a one-line message naming the mutant file (a scenario's model overrides: the model file,
+``"<model file> (override)"``); any other exception, or a hang (pytest-timeout), fails.
 What loads must also work: the model's dynamics (eqs. 4.24-4.41) are finite at the
 initial state of the model, or of the scenario (placed as the run places it; a placement
 that does not fit the model is the scenario's input error too).
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import shutil
 import tomllib
 import warnings
@@ -33,6 +36,10 @@ from chs_ocp.runs.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = sorted((ROOT / "models").glob("*.toml"))
+PRESETS = sorted((ROOT / "models" / "terrain").glob("*.toml"))
+HOST = ROOT / "models" / "chs_3mbc.toml"
+"""The model file that a mutant preset is loaded through (it names a preset)."""
+HOST_PRESET = 'terrain = "terrain/coal_dust.toml"'
 SCENARIOS = sorted((ROOT / "problems").glob("*.toml"))
 
 BAD_VALUES = [1e300, -1e300, 1e-300, -1e-300, 0, -1, 0.5, 1000000, 10**12, math.inf,
@@ -116,23 +123,50 @@ def _scenario_works(path: Path) -> None:
     _finite_dynamics(model, initial_state(scenario, model))
 
 
+def _preset_works(path: Path) -> None:
+    host = path.parent.parent / f"host-{path.name}"
+    assert HOST_PRESET in HOST.read_text()
+    host.write_text(HOST.read_text().replace(HOST_PRESET, f'terrain = "terrain/{path.name}"'))
+    _model_works(host)
+
+
+def _overridden_models(raw: bytes, tree: Path) -> list[str]:
+    """``"<model file> (override)"`` of the model a mutant scenario names (if it parses)."""
+    try:
+        model = tomllib.loads(raw.decode())["model"]
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError):
+        return []
+    if not isinstance(model, str):
+        return []
+    return [f"{os.path.normpath(tree / 'problems' / model)} (override)"]
+
+
 def _check(use, file: Path, raw: bytes, tree: Path) -> None:
-    target = tree / file.parent.name / f"mutant-{file.name}"
+    target = tree / file.relative_to(ROOT).parent / f"mutant-{file.name}"
     target.write_bytes(raw)
+    named = [f"{target}:", f"{target} (--set):"]
+    if use is _scenario_works:
+        named += _overridden_models(raw, tree)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             use(target)
     except InputFileError as exc:
         message = str(exc)
-        assert "\n" not in message and (str(target) in message or "models" in message), \
-            message
+        assert "\n" not in message, message
+        assert any(message.startswith(name) for name in named), (message, named)
 
 
 @SETTINGS
 @given(case=mutated(MODELS))
 def test_mutated_model_files_load_or_give_an_input_error(case, tree) -> None:
     _check(_model_works, *case, tree)
+
+
+@SETTINGS
+@given(case=mutated(PRESETS))
+def test_mutated_terrain_presets_load_or_give_an_input_error(case, tree) -> None:
+    _check(_preset_works, *case, tree)
 
 
 @SETTINGS

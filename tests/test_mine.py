@@ -7,7 +7,7 @@ import pytest
 from shapely.geometry import LineString, Polygon
 
 from chs_ocp.config.params import ParameterError
-from chs_ocp.mine.layout import MineError, MineLayout, layout_from_dict
+from chs_ocp.mine.layout import MAX_PILLARS, MineError, MineLayout, layout_from_dict
 
 
 @pytest.mark.parametrize("angle", [90.0, 60.0])
@@ -73,3 +73,16 @@ def test_layout_from_dict_round_trip_and_errors():
         layout_from_dict(data, "x.toml")
     with pytest.raises(ValueError, match=r"entry must be an integer in 1\.\.3"):
         MineLayout().entry_centreline(4)
+
+
+def test_layout_size_is_limited_by_the_pillar_count():
+    """A panel whose exact clearances would take too long to build is refused, naming both
+    counts' rule; the largest allowed one builds its pillars."""
+    with pytest.raises(ParameterError, match=r"MineLayout.n_crosscuts: too many pillars: "
+                                             r".* = 9849 > 400"):
+        MineLayout(n_entries=50, n_crosscuts=200)
+    data = {**MineLayout().to_dict(), "n_entries": 5, "n_crosscuts": 100}
+    with pytest.raises(MineError, match=r"x.toml: key 'mine.n_crosscuts': too many pillars"):
+        layout_from_dict(data, "x.toml")
+    largest = MineLayout(n_entries=11, n_crosscuts=39)
+    assert len(largest.pillars()) == MAX_PILLARS == 400

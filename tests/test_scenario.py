@@ -3,6 +3,7 @@ schedule."""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -286,3 +287,92 @@ def test_linearize_run_needs_its_table(tmp_path):
     with pytest.raises(ScenarioError) as info:
         load_scenario(write(tmp_path, GOOD), {"run": "linearize"})
     assert info.value.key == "linearize"
+
+
+CROSSCUT = ROOT / "problems" / "crosscut_turn.toml"
+PANEL = {"entry_width": 10.0, "crosscut_width": 10.0, "pillar_length": 24.0,
+         "pillar_width": 18.0, "crosscut_angle_deg": 90.0, "n_entries": 3, "n_crosscuts": 1}
+
+
+@pytest.mark.parametrize(("file", "sets", "key"), [
+    # a table that the --set creates is the --set's (open_loop_turn has no [ocp])
+    ("open_loop_turn.toml", {"ocp.intervals": 10}, "ocp.problem"),
+    # a rule between keys names the one the --set changed, set by key or as a whole table
+    ("crosscut_turn.toml", {"mine.n_crosscuts": 1}, "mine.n_crosscuts"),
+    ("crosscut_turn.toml", {"mine": PANEL}, "mine.n_crosscuts"),
+    ("crosscut_turn.toml", {"path.crosscut": 4}, "path.crosscut"),
+    # transition_length <= |angle| radius: the turn's key that was set
+    ("crosscut_turn.toml", {"path.radius": 0.6}, "path.radius"),
+    ("crosscut_turn.toml", {"path.transition_length": 100.0}, "path.transition_length"),
+    ("open_loop_turn.toml", {"initial.s_head": 1.0}, "initial.s_head"),
+])
+def test_errors_caused_by_a_set_name_it_and_its_key(file, sets, key):
+    path = ROOT / "problems" / file
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, sets)
+    assert str(info.value).startswith(f"{path} (--set): key '{key}'"), str(info.value)
+
+
+def test_rules_between_file_keys_name_the_file(tmp_path):
+    text = TRAIN + MINE.replace("n_crosscuts = 3", "n_crosscuts = 1") + ENTRY_PATH
+    with pytest.raises(ScenarioError, match=r"scenario.toml: key 'path.crosscut': path.crosscut "
+                                            r"must be in 1..mine.n_crosscuts = 1, got 2"):
+        load_scenario(write(tmp_path, text))
+    with pytest.raises(ScenarioError, match=r"scenario.toml: key 'path.transition_length': "
+                                            r"Turn.transition_length: must be <="):
+        load_scenario(write(tmp_path, TRAIN + MINE + ENTRY_PATH + "radius = 0.6\n"))
+
+
+def test_a_set_inside_a_created_table_is_remembered():
+    s = load_scenario(ROOT / "problems" / "open_loop_turn.toml", {"mpc.t_final": 5.0})
+    assert s.set_tables == ("mpc",)
+    assert s.error("mpc.horizon", "x").source.endswith("(--set)")
+    assert not s.error("simulate.dt", "x").source.endswith("(--set)")
+
+
+def test_a_mine_too_large_to_run_is_an_error_with_the_reason():
+    with pytest.raises(ScenarioError, match=r"\(--set\): key 'mine.n_crosscuts': too many "
+                                            r"pillars: .* = 9849 > 400"):
+        load_scenario(CROSSCUT, {"mine.n_entries": 50, "mine.n_crosscuts": 200})
+
+
+def test_entry_keys_with_start_and_segments_say_so(tmp_path):
+    text = TRAIN + MINE + ENTRY_PATH + "start = [0.0, 0.0, 0.0]\n"
+    with pytest.raises(ScenarioError, match=r"key 'path.entry': cannot be combined with "
+                                            r"path.start and path.segments"):
+        load_scenario(write(tmp_path, text))
+
+
+@pytest.mark.parametrize("radius", ["inf", "-inf", "'inf'", "'+inf'"])
+def test_linearize_radius_inf_either_sign_is_straight(tmp_path, radius):
+    text = GOOD.replace('run = "simulate"', 'run = "linearize"') + \
+        f"[linearize]\nspeed = 0.5\nradius = {radius}\n"
+    s = load_scenario(write(tmp_path, text))
+    assert s.linearize.radius == float("inf") and s.to_dict()["linearize"]["radius"] == "inf"
+
+
+def test_effective_inputs_do_not_repeat_the_model_warnings(tmp_path):
+    """The run's own model load warns about an unusual value; writing the inputs does not."""
+    from chs_ocp.config.declare import PlausibilityWarning
+    from chs_ocp.runs.inputs import effective_inputs
+
+    text = GOOD.replace('run = "simulate"', 'run = "simulate"\n[model_overrides]\n'
+                        '"terrain.mu_x" = 0.5')
+    s = load_scenario(write(tmp_path, text))
+    with pytest.warns(PlausibilityWarning, match="terrain.mu_x"):
+        s.load_nominal_model()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert effective_inputs(s)[1]["terrain"]["mu_x"] == 0.5
+
+
+def test_nmpc_warm_start_period_is_at_least_the_declared_minimum():
+    from chs_ocp.mpc.options import MPCOptions
+    from chs_ocp.runs.ocp import warm_start_period
+
+    fine = warm_start_period(0.003)  # e.g. a 30 s horizon on 10000 intervals
+    assert fine == 0.01
+    MPCOptions(period=fine, horizon=round(4.0 / fine))
+    with pytest.raises(ValueError, match=r"MPCOptions\.period"):
+        MPCOptions(period=0.5 * fine)
+    assert warm_start_period(0.25) == 0.25

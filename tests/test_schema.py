@@ -59,7 +59,7 @@ def loader_accepts(data: dict[str, Any]) -> bool:
 def with_value(keys: tuple[str, ...], value: Any) -> dict[str, Any]:
     """:data:`BASE` with the dotted key ``keys`` set to ``value``."""
     data = copy.deepcopy(BASE)
-    (data[keys[0]] if len(keys) == 2 else data)[keys[-1]] = value
+    (data.setdefault(keys[0], {}) if len(keys) == 2 else data)[keys[-1]] = value
     return data
 
 

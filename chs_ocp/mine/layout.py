@@ -37,8 +37,9 @@ Conventions (decisions of this module):
 
 Every polygon is a ``(4, 2)`` array of vertices [m], counter-clockwise and convex (what the
 clearance functions of :mod:`chs_ocp.mine.clearance` require). :func:`path_entry_to_crosscut` builds
-the standard path of a crosscut turn. :func:`layout_from_dict` reads the
-``[mine]`` table of a scenario file (every key required, unknown keys rejected) and reports a
+the standard path of a crosscut turn. :class:`MineTable` declares the ``[mine]``
+table of a file (every key required, unknown keys rejected; scenario files are validated
+against it), :func:`layout_from_dict` validates such a table given as a mapping and reports a
 :class:`MineError` naming the source and the dotted key.
 """
 
@@ -48,10 +49,11 @@ import dataclasses
 import math
 import numbers
 from collections.abc import Mapping
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Self
 
 import numpy as np
 import pydantic
+from pydantic import model_validator
 
 from chs_ocp.config.declare import (
     RuleError,
@@ -65,7 +67,19 @@ from chs_ocp.config.declare import (
 from chs_ocp.config.errors import InputFileError
 from chs_ocp.mine.path import Path, Straight, Turn
 
-__all__ = ["MineError", "MineLayout", "MineTable", "layout_from_dict", "path_entry_to_crosscut"]
+__all__ = ["MAX_PILLARS", "MineError", "MineLayout", "MineTable", "layout_from_dict",
+           "path_entry_to_crosscut"]
+
+MAX_PILLARS = 400
+"""Most pillars of a layout, ``(n_entries - 1) (n_crosscuts + 1)``: a limit on time.
+
+Every run with a ``[mine]`` builds the exact clearance of every body to every obstacle
+(:func:`chs_ocp.mine.clearance.exact_clearances`). Measured with the 3-MBC model
+(``models/chs_3mbc.toml``, 5 bodies): building it costs about 60 ms per pillar (0.6 s at 8
+pillars, 23 s at 400), evaluating it about 8 us per pillar and sample (0.3 s per 100 samples
+at 400 pillars). At 400 pillars the clearances of a run of a few thousand samples take well
+under a minute; the 9849 pillars of a 50-entry, 200-crosscut panel would take 10 minutes to
+build and 8 s per 100 samples. Longer trains cost proportionally more (one row per body)."""
 
 
 class MineError(InputFileError):
@@ -98,6 +112,8 @@ class MineLayout:
         Number of parallel entries.
     n_crosscuts : int
         Number of crosscuts.
+
+    At most :data:`MAX_PILLARS` pillars, ``(n_entries - 1) (n_crosscuts + 1)``.
     """
 
     entry_width: float = quantity("m", "width of every entry", default=6.0, ge=1.0, le=50.0,
@@ -113,6 +129,17 @@ class MineLayout:
                                          lt=180.0, usual=(30.0, 150.0))
     n_entries: int = integer("number of parallel entries", default=3, ge=2, le=50)
     n_crosscuts: int = integer("number of crosscuts", default=3, ge=1, le=200)
+
+    @model_validator(mode="after")
+    def _size(self) -> Self:
+        pillars = (self.n_entries - 1) * (self.n_crosscuts + 1)
+        if pillars > MAX_PILLARS:
+            raise RuleError(("n_crosscuts", "n_entries"),
+                            f"too many pillars: (n_entries - 1) (n_crosscuts + 1) = {pillars} > "
+                            f"{MAX_PILLARS} (the exact clearances of a run cost about 60 ms per "
+                            f"pillar to build; lay out only the part of the panel the train "
+                            f"uses)")
+        return self
 
     @property
     def crosscut_angle(self) -> float:

@@ -17,6 +17,7 @@ from typing import Any
 
 import tomli_w
 
+from chs_ocp.config.declare import PlausibilityWarning
 from chs_ocp.config.model_file import SchemaNotice, load_params
 from chs_ocp.runs.scenario import RunKind, Scenario
 from chs_ocp.sim.results import atomic_write_bytes
@@ -72,8 +73,9 @@ def effective_inputs(scenario: Scenario, kind: RunKind | None = None
         table["initial"] = {"s_head": initial["s_head"], "speed": initial["speed"]}
     if not table.get("controls"):
         table.pop("controls", None)
-    with warnings.catch_warnings():  # the run's own loading of the model gives the notice
+    with warnings.catch_warnings():  # the run's own loading of the model gives the notices
         warnings.simplefilter("ignore", SchemaNotice)
+        warnings.simplefilter("ignore", PlausibilityWarning)
         params = load_params(scenario.model_file, overrides=nominal)
     return _without_none(table), params.to_dict()
 

@@ -26,6 +26,7 @@ import re
 from collections.abc import Callable
 from pathlib import Path
 
+import annotated_types
 import numpy as np
 
 from chs_ocp.config.declare import fields_of
@@ -121,12 +122,23 @@ def build_problem(scenario: Scenario, model: Model, spec: OcpOptions) -> tuple[O
     return problem, Guess.from_result(guess)
 
 
+def warm_start_period(dt: float) -> float:
+    """Control period of the NMPC warm start [s]: ``dt``, but no less than the least
+    ``MPCOptions.period`` that its declaration allows (a fine OCP grid has a smaller ``dt``;
+    the guess is interpolated onto the grid anyway)."""
+    bounds = fields_of(MPCOptions)["period"].metadata
+    least = max((float(b.ge) for b in bounds if isinstance(b, annotated_types.Ge)), default=0.0)
+    return max(dt, least)
+
+
 def _nmpc_warm_start(scenario: Scenario, model: Model, spec: OcpOptions, x0: np.ndarray,
                      horizon: float, dt: float) -> Result:
-    """The closed-loop NMPC along the path at ``speed`` (not stopping), sampled every ``dt``."""
+    """The closed-loop NMPC along the path at ``speed`` (not stopping), sampled every
+    :func:`warm_start_period` of ``dt``, with a 4 s prediction."""
     path = scenario.path
     radius = 1.0 / max(float(np.max(np.abs(path.point(path.grid)[3]))), 1e-6)
-    options = MPCOptions(period=dt, horizon=max(1, round(4.0 / dt)), speed=spec.speed,
+    period = warm_start_period(dt)
+    options = MPCOptions(period=period, horizon=max(1, round(4.0 / period)), speed=spec.speed,
                          track_speed_max=spec.track_speed_max,
                          track_accel_max=spec.track_accel_max, margin=spec.margin,
                          dolly_margin=spec.dolly_margin or None,

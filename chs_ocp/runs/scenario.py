@@ -34,17 +34,16 @@ what to run. Schema (SI units, angles in degrees with a ``_deg`` suffix)::
     VtL = [0.6, 0.6, 0.6]                 # (track speed relative to the hull)
 
 Optional tables (full schema in ``problems/README.md``): ``[mine]`` (every key of
-:class:`chs_ocp.mine.layout.MineLayout`, read by :func:`chs_ocp.mine.layout.layout_from_dict`);
-``[path]``,
-either ``entry, crosscut[, side, approach, exit, radius, transition_length]`` (needs
-``[mine]``; :func:`chs_ocp.mine.layout.path_entry_to_crosscut`) or ``start = [x, y, heading_deg]``
-with
+:class:`chs_ocp.mine.layout.MineLayout`, declared as :data:`chs_ocp.mine.layout.MineTable`
+and validated with the rest of the file by :class:`ScenarioFile`); ``[path]``, either
+``entry, crosscut[, side, approach, exit, radius, transition_length]`` (needs ``[mine]``;
+:func:`chs_ocp.mine.layout.path_entry_to_crosscut`) or ``start = [x, y, heading_deg]`` with
 ``[[path.segments]]`` (``kind = "straight"``: ``length``; ``kind = "turn"``: ``angle_deg,
 radius, transition_length``); ``[initial] s_head`` (instead of ``x, y, theta_deg, e_d``: the
 train laid along the path by :func:`chs_ocp.mine.path.place_train`); ``[linearize]`` (``speed``,
-``radius`` a number or ``"inf"``, ``dt``; required when ``run = "linearize"``); ``[ocp]`` and
-``[mpc]`` (required when ``run`` is ``"ocp"`` or ``"mpc"``; read by ``chs_ocp.runs.ocp`` and
-``chs_ocp.runs.mpc``).
+``radius`` a number, ``inf`` or ``"inf"``, ``dt``; required when ``run = "linearize"``);
+``[ocp]`` and ``[mpc]`` (required when ``run`` is ``"ocp"`` or ``"mpc"``; read by
+``chs_ocp.runs.ocp`` and ``chs_ocp.runs.mpc``).
 
 The schedule is linear in time between knots and constant after the last knot. The simulator
 holds the input constant on every interval ``[t_k, t_{k+1})``; :meth:`Scenario.controls_array`
@@ -56,15 +55,18 @@ resolved to within ``dt``).
 override (``model.terrain.mu_y = 0.6``, applied over ``[model_overrides]``); any other key
 addresses the scenario as if written in the file (``simulate.t_final = 30``,
 ``initial.theta_deg = 90``, ``model = "other.toml"`` relative to the scenario file, or a whole
-``controls`` array). Array elements cannot be addressed one by one.
+``controls`` array). Array elements cannot be addressed one by one. A table that a ``--set``
+creates (``ocp.intervals = 100`` in a file without ``[ocp]``) is the ``--set``'s: errors inside
+it name ``(--set)``.
 
 The tables are declared in :mod:`chs_ocp.runs.scenario_tables` (:class:`ScenarioFile`, from
 which the JSON Schema of scenario files is generated). Every problem is reported as a
-:class:`ScenarioError` naming the file (``"<file> (--set)"`` for
-values set by ``sets``) and the dotted key: unknown keys, missing keys, wrong types, bad values.
-Errors in the model file or its overrides are :class:`chs_ocp.config.model_file.ModelFileError`
-naming
-the model file (``"<model file> (override)"`` for overrides).
+:class:`ScenarioError` naming the file (``"<file> (--set)"`` for values set by ``sets``) and
+the dotted key: unknown keys, missing keys, wrong types, bad values. A rule between keys
+(``path.crosscut`` within ``mine.n_crosscuts``) names the key that a ``--set`` changed, if one
+did. Errors in the model file or its overrides are
+:class:`chs_ocp.config.model_file.ModelFileError` naming the model file (``"<model file>
+(override)"`` for overrides).
 """
 
 from __future__ import annotations
@@ -80,23 +82,21 @@ from typing import Any
 import numpy as np
 import pydantic
 
-from chs_ocp.config.declare import PlausibilityWarning, problem_of, unusual_values
+from chs_ocp.config.declare import PlausibilityWarning, RuleError, problem_of, unusual_values
 from chs_ocp.config.errors import InputFileError, read_toml
-from chs_ocp.mine.layout import MineLayout, path_entry_to_crosscut
+from chs_ocp.mine.layout import MineLayout
 from chs_ocp.mine.path import Path as MinePath
-from chs_ocp.mine.path import Straight, Turn
 from chs_ocp.mpc.table import MpcTable
 from chs_ocp.ocp.options import OcpOptions
 from chs_ocp.physics.model import Model, load_model
 from chs_ocp.runs.scenario_tables import (
     ControlKnot,
-    CrosscutPathTable,
     InitialSpec,
     LinearizeSpec,
     RunKind,
     ScenarioFile,
-    SegmentPathTable,
     SimulateSpec,
+    build_path,
 )
 from chs_ocp.sim.simulate import time_grid
 
@@ -140,7 +140,7 @@ class Scenario:
     sets : dict of str to object
         The ``--set`` overrides that were applied (for provenance).
     mine : MineLayout or None
-        The ``[mine]`` table (``chs_ocp.mine.layout.layout_from_dict``).
+        The ``[mine]`` table (:data:`chs_ocp.mine.layout.MineTable`).
     path : chs_ocp.mine.path.Path or None
         The ``[path]``: from an entry into a crosscut of ``mine``
         (``chs_ocp.mine.layout.path_entry_to_crosscut``) or from a start pose and segments.
@@ -155,6 +155,9 @@ class Scenario:
     file_model_overrides : dict of str to object
         The ``[model_overrides]`` of the file alone, without the ``model.`` ``--set`` keys:
         the NMPC's own (nominal) model, while the plant takes :attr:`model_overrides`.
+    set_tables : tuple of str
+        Dotted keys of the tables that the ``--set`` overrides created (errors inside them
+        are the ``--set``'s).
     """
 
     name: str
@@ -174,10 +177,11 @@ class Scenario:
     ocp: OcpOptions | None = None
     mpc: MpcTable | None = None
     file_model_overrides: dict[str, object] = field(default_factory=dict)
+    set_tables: tuple[str, ...] = ()
 
     def error(self, key: str, detail: str) -> ScenarioError:
         """A :class:`ScenarioError` naming this scenario's file (or ``--set``) and ``key``."""
-        return _error(str(self.source), list(self.sets), key, detail)
+        return _error(str(self.source), [*self.sets, *self.set_tables], key, detail)
 
     def load_model(self) -> Model:
         """Load the scenario's model with its overrides (``chs_ocp.physics.model.load_model``).
@@ -269,35 +273,54 @@ def _dump(obj: Any) -> Any:
 # --------------------------------------------------------------------------------------------
 
 
-def _error(source: str, set_keys: Sequence[str], key: str, detail: str) -> ScenarioError:
-    """A :class:`ScenarioError` for ``key``; the source is ``"<file> (--set)"`` if ``key`` is,
-    lies inside or contains a key of ``set_keys``."""
-    def related(s: str) -> bool:
-        return key == s or key.startswith((f"{s}.", f"{s}[")) or s.startswith(f"{key}.")
+def _related(key: str, set_key: str) -> bool:
+    """``key`` is ``set_key``, lies inside it or contains it."""
+    return (key == set_key or key.startswith((f"{set_key}.", f"{set_key}["))
+            or set_key.startswith((f"{key}.", f"{key}[")))
 
-    from_set = any(related(s) for s in set_keys)
+
+def _error(source: str, set_keys: Sequence[str], keys: str | Sequence[str],
+           detail: str) -> ScenarioError:
+    """A :class:`ScenarioError` for ``keys`` (one key, or the keys a rule involves).
+
+    The key named is the first of ``keys`` related to a key of ``set_keys`` (the set keys
+    and the tables they created), else the first; the source is ``"<file> (--set)"`` if the
+    key named is, lies inside or contains a key of ``set_keys``.
+    """
+    keys = (keys,) if isinstance(keys, str) else tuple(keys)
+    key = next((k for k in keys if any(_related(k, s) for s in set_keys)), keys[0])
+    from_set = any(_related(key, s) for s in set_keys)
     return ScenarioError(f"{source} (--set)" if from_set else source, key, detail)
 
 
-def _apply_set(data: dict[str, Any], key: str, value: object,
-               error: Any) -> None:
-    """Set the dotted ``key`` of the raw scenario ``data`` to ``value`` (tables are created)."""
+def _apply_set(data: dict[str, Any], key: str, value: object, error: Any) -> list[str]:
+    """Set the dotted ``key`` of the raw scenario ``data`` to ``value``.
+
+    Returns
+    -------
+    list of str
+        Dotted keys of the tables created on the way (absent from ``data`` before).
+    """
     parts = key.split(".")
     if not all(parts):
         raise error(key, "is not a valid dotted key")
     known = tuple(ScenarioFile.model_fields)
     if parts[0] not in known:
         raise error(key, f"unknown key; known keys: {', '.join(known)} (or model.<model key>)")
-    node = data
+    node, created = data, []
     for depth, part in enumerate(parts[:-1]):
-        child = node.setdefault(part, {})
+        name = ".".join(parts[: depth + 1])
+        if part not in node:
+            node[part] = {}
+            created.append(name)
+        child = node[part]
         if isinstance(child, list):
-            raise error(".".join(parts[: depth + 1]),
-                        "is an array: --set can only replace it as a whole")
+            raise error(name, "is an array: --set can only replace it as a whole")
         if not isinstance(child, dict):
-            raise error(".".join(parts[: depth + 1]), "is not a table")
+            raise error(name, "is not a table")
         node = child
     node[parts[-1]] = value
+    return created
 
 
 def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = None) -> Scenario:
@@ -341,25 +364,29 @@ def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = N
     scenario_sets = {k: v for k, v in sets.items() if not k.startswith(MODEL_PREFIX)}
     model_sets = {k[len(MODEL_PREFIX):]: v for k, v in sets.items() if k.startswith(MODEL_PREFIX)}
 
-    def error(key: str, detail: str) -> ScenarioError:
-        return _error(source, list(scenario_sets), key, detail)
+    set_keys = list(scenario_sets)
 
-    for key, value in scenario_sets.items():
-        _apply_set(data, key, value, error)
+    def error(keys: str | Sequence[str], detail: str) -> ScenarioError:
+        return _error(source, set_keys, keys, detail)
+
+    created = [t for key, value in scenario_sets.items()
+               for t in _apply_set(data, key, value, error)]
+    set_keys.extend(created)
     try:
         table = ScenarioFile.model_validate(data)
     except pydantic.ValidationError as exc:
         problem = problem_of(exc, ScenarioFile)
-        key = next((k for k in problem.keys if any(k.startswith(s) for s in scenario_sets)),
-                   problem.keys[0])
-        raise error(key, problem.detail) from None
+        raise error(problem.keys, problem.detail) from None
     for key, detail in unusual_values(table):
         warnings.warn(f"{error(key, detail)}", PlausibilityWarning, stacklevel=2)
     model_file = Path(os.path.normpath(file.parent / table.model))
     if not model_file.is_file():
         raise error("model", f"model file not found: {model_file}")
     file_overrides = table.model_overrides
-    path_ = None if table.path is None else _build_path(table.path, table.mine, error)
+    try:
+        path_ = None if table.path is None else build_path(table.path, table.mine)
+    except RuleError as exc:
+        raise error(exc.fields, exc.detail) from exc
     return Scenario(
         name=table.name,
         description=table.description,
@@ -378,31 +405,6 @@ def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = N
         ocp=table.ocp,
         mpc=table.mpc,
         file_model_overrides=file_overrides,
+        set_tables=tuple(created),
     )
 
-
-def _build_path(table: CrosscutPathTable | SegmentPathTable, mine: MineLayout | None,
-                error: Any) -> MinePath:
-    """The path of a validated ``[path]`` table (geometry errors named by key)."""
-    if isinstance(table, CrosscutPathTable):
-        assert mine is not None  # ScenarioFile requires it
-        try:
-            return path_entry_to_crosscut(mine, table.entry, table.crosscut, table.side,
-                                          table.approach, table.exit, table.radius,
-                                          table.transition_length)
-        except ValueError as exc:
-            key = "path.side" if "solid coal" in str(exc) else "path.transition_length"
-            raise error(key, str(exc)) from exc
-    segments: list[Straight | Turn] = []
-    for i, seg in enumerate(table.segments):
-        if seg.kind == "straight":
-            segments.append(Straight(seg.length))
-            continue
-        try:
-            segments.append(Turn(seg.angle_deg, seg.radius, seg.transition_length))
-        except ValueError as exc:
-            name = str(exc).split(":")[0].removeprefix("Turn.")
-            field_name = name if name in ("radius", "transition_length") else "angle_deg"
-            raise error(f"path.segments[{i}].{field_name}", str(exc)) from exc
-    x, y, heading = table.start
-    return MinePath.from_segments((x, y, math.radians(heading)), segments)

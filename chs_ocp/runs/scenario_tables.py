@@ -3,7 +3,8 @@
 One pydantic model per table (types, units, defaults, plausible and usual ranges, a
 description; see :mod:`chs_ocp.config.declare`) and :class:`ScenarioFile`, the whole file
 with its cross-table rules; :func:`chs_ocp.runs.scenario.load_scenario` validates a file
-against it and builds the :class:`chs_ocp.runs.scenario.Scenario`. The JSON Schema of
+against it and builds the :class:`chs_ocp.runs.scenario.Scenario` (its path by
+:func:`build_path`). The JSON Schema of
 scenario files is generated from :class:`ScenarioFile` (``chs-ocp schema scenario``).
 """
 
@@ -26,12 +27,20 @@ from pydantic import (
     model_validator,
 )
 
-from chs_ocp.config.declare import RuleError, choice, integer, option, quantity, table
+from chs_ocp.config.declare import (
+    TABLE_CONFIG,
+    RuleError,
+    choice,
+    integer,
+    option,
+    quantity,
+    table,
+)
 from chs_ocp.config.model_file import Overrides
 from chs_ocp.config.params import MAX_MBC
-from chs_ocp.mine.layout import MineTable
+from chs_ocp.mine.layout import MineLayout, MineTable, path_entry_to_crosscut
 from chs_ocp.mine.path import Path as MinePath
-from chs_ocp.mine.path import place_train
+from chs_ocp.mine.path import Straight, Turn, place_train
 from chs_ocp.mpc.table import MpcTable
 from chs_ocp.ocp.options import OcpOptions
 from chs_ocp.physics.model import Model
@@ -49,12 +58,13 @@ __all__ = [
     "SimulateSpec",
     "StraightTable",
     "TurnTable",
+    "build_path",
 ]
 
 MAX_STEPS = 1_000_000
 """Most output intervals of a simulation (``t_final / dt``): a limit on memory and time."""
 
-_CONFIG = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+_CONFIG = ConfigDict(**TABLE_CONFIG, frozen=True)
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 _SPEED_LIMIT = 5.0  # [m/s] track speeds and path speeds of a crawler train (18 km/h)
 _LENGTH = 1e5  # [m] positions and distances in a mine panel (100 km)
@@ -92,8 +102,9 @@ class InitialSpec(BaseModel):
         if self.s_head is not None:
             placed = [k for k in ("x", "y", "theta_deg", "e_d") if k in self.model_fields_set]
             if placed:
-                raise RuleError(placed[0], "cannot be given with initial.s_head (the path "
-                                           "places the train)")
+                raise RuleError((placed[0], "s_head"),
+                                f"initial.{placed[0]} and initial.s_head cannot both be given "
+                                f"(the path places the train)")
         return self
 
     def state(self, model: Model, path: MinePath | None = None) -> np.ndarray:
@@ -137,9 +148,13 @@ class SimulateSpec(BaseModel):
 
 
 def _inf(value: Any) -> Any:
-    """``"inf"`` (TOML has ``inf`` too) as ``math.inf``."""
-    return math.inf if isinstance(value, str) and value.strip().lower() in ("inf", "+inf") \
-        else value
+    """``"inf"``, ``"+inf"`` and TOML's ``inf`` or ``-inf`` as ``math.inf`` (straight either
+    way)."""
+    if isinstance(value, str) and value.strip().lower() in ("inf", "+inf"):
+        return math.inf
+    if isinstance(value, float) and math.isinf(value):
+        return math.inf
+    return value
 
 
 class LinearizeSpec(BaseModel):
@@ -151,15 +166,15 @@ class LinearizeSpec(BaseModel):
                             usual=(0.05, 1.5))
     radius: Annotated[float, BeforeValidator(
         _inf, json_schema_input_type=float | Literal["inf", "+inf"])] = quantity(
-        "m", "signed turn radius of the trim, positive left; inf (or \"inf\"): straight",
+        "m", "signed turn radius of the trim, positive left; inf, -inf (or \"inf\"): "
+             "straight",
         default=math.inf, allow_inf=True)
     dt: float = quantity("s", "sample time of the zero-order-hold model", default=DEFAULT_DT,
                          ge=1e-4, le=10.0)
 
     @model_validator(mode="after")
     def _radius(self) -> LinearizeSpec:
-        if not (math.isinf(self.radius) and self.radius > 0) and not (
-                1.0 <= abs(self.radius) <= 1e6):
+        if not math.isinf(self.radius) and not 1.0 <= abs(self.radius) <= 1e6:
             raise RuleError("radius", f"must be inf (straight) or 1 <= |radius| <= 1e+06 [m], "
                                       f"got {self.radius:g}")
         return self
@@ -241,6 +256,18 @@ class SegmentPathTable(BaseModel):
     segments: list[_Segment] = Field(min_length=1, max_length=1000,
                                      description="straights and turns, in order")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _one_form(cls, data: Any) -> Any:
+        """Keys of the other form (an entry into a crosscut) are an error of their own."""
+        other = [k for k in data if k in CrosscutPathTable.model_fields] \
+            if isinstance(data, dict) else []
+        if other:
+            raise RuleError(other[0], "cannot be combined with path.start and path.segments "
+                                      "(a [path] is either entry and crosscut or start and "
+                                      "segments)")
+        return data
+
 
 def _path_form(value: Any) -> str:
     """Which form of ``[path]`` a raw table is."""
@@ -253,6 +280,52 @@ PathTable = Annotated[Annotated[CrosscutPathTable, Tag("entry_to_crosscut")]
                       | Annotated[SegmentPathTable, Tag("start_and_segments")],
                       Discriminator(_path_form)]
 """``[path]``: either of its two forms (chosen by the presence of ``start``/``segments``)."""
+
+
+def build_path(table: CrosscutPathTable | SegmentPathTable, mine: MineLayout | None) -> MinePath:
+    """The path of a validated ``[path]`` table.
+
+    Raises
+    ------
+    chs_ocp.config.declare.RuleError
+        The geometry does not work (a turn into the solid coal, clothoids longer than the
+        turn), naming the dotted keys of the file involved, the one the error is about first.
+    """
+    if isinstance(table, CrosscutPathTable):
+        if mine is None:  # ScenarioFile requires it
+            raise RuleError("path.entry", "a path from an entry into a crosscut needs a [mine] "
+                                          "table")
+        try:
+            return path_entry_to_crosscut(mine, table.entry, table.crosscut, table.side,
+                                          table.approach, table.exit, table.radius,
+                                          table.transition_length)
+        except ValueError as exc:
+            keys = ("path.side", "path.entry") if "solid coal" in str(exc) else tuple(
+                "mine.crosscut_angle_deg" if name == "angle_deg" else f"path.{name}"
+                for name in _turn_fields(exc))
+            raise RuleError(keys, str(exc)) from exc
+    segments: list[Straight | Turn] = []
+    for i, seg in enumerate(table.segments):
+        if seg.kind == "straight":
+            segments.append(Straight(seg.length))
+            continue
+        try:
+            segments.append(Turn(seg.angle_deg, seg.radius, seg.transition_length))
+        except ValueError as exc:
+            raise RuleError(tuple(f"path.segments[{i}].{name}" for name in _turn_fields(exc)),
+                            str(exc)) from exc
+    x, y, heading = table.start
+    return MinePath.from_segments((x, y, math.radians(heading)), segments)
+
+
+def _turn_fields(exc: ValueError) -> tuple[str, ...]:
+    """The fields of a :class:`chs_ocp.mine.path.Turn` that its error is about, the one it
+    names first (``"Turn.transition_length: must be <= |angle| radius ..."`` is about all
+    three)."""
+    name = str(exc).split(":")[0].removeprefix("Turn.")
+    if name == "transition_length":
+        return ("transition_length", "radius", "angle_deg")
+    return (name,) if name == "radius" else ("angle_deg",)
 
 
 class ScenarioFile(BaseModel):
@@ -306,9 +379,9 @@ class ScenarioFile(BaseModel):
             for key, limit in (("entry", self.mine.n_entries),
                                ("crosscut", self.mine.n_crosscuts)):
                 if getattr(self.path, key) > limit:
-                    raise RuleError(f"path.{key}", f"must be an integer in 1..{limit} (the "
-                                                   f"mine's {key}s), got "
-                                                   f"{getattr(self.path, key)}")
+                    raise RuleError((f"path.{key}", f"mine.n_{key}s"),
+                                    f"path.{key} must be in 1..mine.n_{key}s = {limit}, got "
+                                    f"{getattr(self.path, key)}")
         self._check_controls()
         return self
 

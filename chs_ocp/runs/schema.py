@@ -2,7 +2,7 @@
 
 Every file kind of :data:`FILE_KINDS` (``model``: :class:`chs_ocp.config.model_file.ModelFile`;
 ``terrain``: a terrain preset, :class:`chs_ocp.config.model_file.TerrainPreset`; ``scenario``:
-:class:`chs_ocp.runs.scenario.ScenarioFile`) has
+:class:`chs_ocp.runs.scenario_tables.ScenarioFile`) has
 
 - a JSON Schema (draft 2020-12, :func:`json_schema`; ``chs-ocp schema KIND``) for editors: the
   repository ships it as ``schemas/<kind>.schema.json`` and every shipped TOML file names it
@@ -38,7 +38,7 @@ from typing import Any
 from pydantic import BaseModel
 
 from chs_ocp.config.model_file import ModelFile, TerrainPreset
-from chs_ocp.runs.scenario import ScenarioFile
+from chs_ocp.runs.scenario_tables import ScenarioFile
 
 __all__ = ["DOCS", "DRAFT", "FILE_KINDS", "FileKind", "generated_files", "json_schema",
            "key_tables", "schema_file", "schema_text", "with_key_tables"]
@@ -74,7 +74,7 @@ class FileKind:
         Glob of the shipped files of this kind, relative to the repository root.
     adjust : callable, optional
         Changes the generated schema in place where the loader accepts more than pydantic's
-        schema says (a preset path instead of a table, ``"inf"`` for a number).
+        schema says (the model file's ``terrain``: a preset path instead of a table).
     """
 
     declaration: type[BaseModel]
