@@ -209,3 +209,31 @@ def test_tail_dolly_bristle_on_the_rail():
     positions = [6 * j + k for j in range(3) for k in range(3)]
     np.testing.assert_allclose(runs[0].x[-1, positions], runs[1].x[-1, positions], atol=1e-2)
     np.testing.assert_allclose(runs[0].x[-1, :18], runs[1].x[-1], atol=3e-2)
+
+
+def _plant_run(name: str, sets: dict, out: Path):
+    from chs_ocp.runs.dispatch import run_scenario
+    from chs_ocp.runs.scenario import load_scenario
+
+    problems = Path(__file__).resolve().parents[1] / "problems"
+    scenario = load_scenario(problems / f"{name}.toml", sets)
+    return run_scenario(scenario, out)
+
+
+def test_runs_work_on_a_relaxed_plant(tmp_path, monkeypatch):
+    """The scenario runs take a relaxed plant: a simulation along the entry agrees with the
+    seed's (same clearance, no lateral offset), and the main job's NMPC (its own model the
+    nominal seed one, the plant relaxed) keeps the train on the path for 20 s."""
+    monkeypatch.setattr("chs_ocp.runs.common.animate_result", lambda *a, **k: None)
+    sim = {"simulate.t_final": 10.0}
+    seed = _plant_run("entry_to_crosscut_sim", sim, tmp_path / "seed")
+    relaxed = _plant_run("entry_to_crosscut_sim", {**sim, "model.formulation.name": "relaxed"},
+                         tmp_path / "relaxed")
+    assert seed.success and relaxed.success and relaxed.x.shape[1] == 32
+    assert relaxed.metrics["min_clearance_m"] == pytest.approx(seed.metrics["min_clearance_m"],
+                                                               abs=1e-3)
+    mpc = _plant_run("crosscut_turn", {"mpc.t_final": 20.0, "mpc.noise.position": 0.0,
+                                       "model.formulation.name": "relaxed"}, tmp_path / "mpc")
+    metrics = mpc.metrics  # success needs the whole route (150 s): the first 20 s here
+    assert metrics["fallbacks"] == 0 and metrics["min_clearance_m"] > 0.3
+    assert metrics["min_dolly_margin_m"] > 0.5 and max(metrics["final_lateral_offset_m"]) < 0.05

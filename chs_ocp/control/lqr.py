@@ -83,8 +83,10 @@ class LQRController(PathController):
 
     def coordinates(self, x, errors: PathErrors) -> np.ndarray:
         """Feedback coordinates (6N - 1,) of a state (6N,) with its path errors."""
-        state = np.asarray(x, dtype=float).reshape(self.model.n_mbc, 6)
-        e_d = np.asarray(self.model.functions().reach(state.ravel())[1], dtype=float).ravel()
+        full = np.asarray(x, dtype=float)
+        state = full[: self.model.n_plant].reshape(self.model.n_mbc, 6)
+        e_d = np.asarray(self.model.functions().reach(self.model.extend(
+            full[: self.model.n_plant], np.zeros(self.model.nu)))[1], dtype=float).ravel()
         rows = np.column_stack([errors.lateral, errors.heading_err, state[:, 3:]])
         return np.concatenate([[*([e_d[i - 1]] if i else []), *rows[i]]
                                for i in range(self.model.n_mbc)])

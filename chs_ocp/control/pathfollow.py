@@ -94,7 +94,7 @@ class PathTracker:
 
     def errors(self, x) -> PathErrors:
         """Path coordinates of every MBC centre of the state ``x`` (6N,)."""
-        pose = np.asarray(x, dtype=float).reshape(self.model.n_mbc, 6)[:, :3]
+        pose = np.asarray(x, dtype=float)[: self.model.n_plant].reshape(-1, 6)[:, :3]
         proj = self.path.project(pose[:, 0], pose[:, 1], pose[:, 2], s_guess=self._s,
                                  window=self.window)
         self._s = np.asarray(proj.s, dtype=float)
@@ -134,7 +134,7 @@ def offset_state(model: Model, path: Reference, x, offset: float = 0.0,
     e = PathTracker(model, path).errors(state)
     px, py, psi, _ = path.point(e.s)
     lateral = e.lateral + offset
-    pose = state.reshape(model.n_mbc, 6)
+    pose = state[: model.n_plant].reshape(model.n_mbc, 6)  # a view: extra states unchanged
     pose[:, 0] = px - lateral * np.sin(psi)
     pose[:, 1] = py + lateral * np.cos(psi)
     pose[:, 2] = psi + e.heading_err + heading

@@ -198,8 +198,8 @@ def body_outlines(params: ModelParams, rail: tuple[float, float, float], x) -> l
 @functools.lru_cache(maxsize=32)
 def _build(params: ModelParams, rail: tuple[float, float, float],
            polygons: tuple[tuple[tuple[float, float], ...], ...], scale: float,
-           name: str) -> ca.Function:
-    x = ca.SX.sym("x", 6 * params.n_mbc)
+           name: str, nx: int) -> ca.Function:
+    x = ca.SX.sym("x", nx)  # the model's state; only the poses matter
     obstacles = [_polygon(np.array(p)) for p in polygons]
     values = [_soft_min([_signed_distance(body, obstacle, scale) for obstacle in obstacles],
                         scale) for body in _bodies(params, rail, x)]
@@ -217,7 +217,7 @@ def _function(model: Model, layout: MineLayout, pillars: Sequence[int] | None, s
             raise ValueError(f"pillars: index {k} is not an obstacle of the layout "
                              f"(0..{len(polygons) - 1}, see MineLayout.obstacles)")
     key = tuple(tuple(map(tuple, polygons[k].tolist())) for k in chosen)
-    return _build(model.params, model.options.tail_rail, key, float(scale), name)
+    return _build(model.params, model.options.tail_rail, key, float(scale), name, model.nx)
 
 
 def clearance_function(model: Model, layout: MineLayout, pillars: Sequence[int] | None = None,

@@ -311,8 +311,9 @@ def place_train(model: Model, path: Path, s_head: float, speed: float = 0.0) -> 
 
     Returns
     -------
-    numpy.ndarray, shape (6N,)
-        State ``[X, Y, theta, vx, vy, omega]`` per MBC.
+    numpy.ndarray, shape (nx,)
+        State ``[X, Y, theta, vx, vy, omega]`` per MBC (relaxed formulation: then the extra
+        states at their fixed point for the no-slip track speeds, ``Model.extend``).
 
     Raises
     ------
@@ -347,8 +348,11 @@ def place_train(model: Model, path: Path, s_head: float, speed: float = 0.0) -> 
         k = outside[0]
         progress.append(brentq(gap, trial[k], trial[k - 1], xtol=1e-12))
     x, y, theta, kappa = path.point(np.array(progress))
-    state = np.stack([x, y, theta, np.full_like(x, speed), np.zeros_like(x), speed * kappa],
+    plant = np.stack([x, y, theta, np.full_like(x, speed), np.zeros_like(x), speed * kappa],
                      axis=-1).ravel()
+    tracks = np.ravel([[speed * (1.0 + 0.5 * m.tread * k), speed * (1.0 - 0.5 * m.tread * k)]
+                       for m, k in zip(params.mbcs, np.atleast_1d(kappa), strict=True)])
+    state = model.extend(plant, tracks)  # relaxed: the extra states at rest for these speeds
     problem = model.check_state(state)
     if problem is not None:
         raise ValueError(f"place_train: inconsistent state: {problem}")

@@ -82,7 +82,8 @@ class NoisySensor:
     def step(self, t: float, x) -> np.ndarray:
         """The controller's input for the measured state."""
         x = np.asarray(x, dtype=float)
-        sigma = self.noise.sigma(self.controller.model.n_mbc)
+        sigma = self.noise.sigma(self.controller.model.n_mbc)  # on the 6N plant states
+        sigma = np.concatenate([sigma, np.zeros(x.size - sigma.size)])  # no extra-state noise
         return self.controller.step(t, x + sigma * self._rng.standard_normal(x.shape))
 
     __call__ = step

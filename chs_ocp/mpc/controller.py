@@ -270,14 +270,15 @@ class NMPC:
             stats.get("iter_count", 0))
 
     def step(self, t: float, x) -> np.ndarray:
-        """Track speeds (2N,) [m/s] for the measured state ``x`` (6N,) at time ``t`` [s].
+        """Track speeds (2N,) [m/s] for the measured state ``x`` (6N, or a plant's state with
+        extra states after the 6N, which the controller does not use) at time ``t`` [s].
 
         Never raises: a failed solve, or an error anywhere in the period, is a fallback of
         the agents concerned (recorded in :attr:`log`).
         """
         opts = self.options
         step_start = time.perf_counter()
-        x = np.asarray(x, dtype=float)
+        x = np.asarray(x, dtype=float)[: 6 * self.model.n_mbc]
         if self._u_applied is None:  # first period: the tracks as they move now
             self._u_applied = np.clip(self.kinematics.tracks_for(x[3::6], x[5::6]),
                                       -opts.track_speed_max, opts.track_speed_max)

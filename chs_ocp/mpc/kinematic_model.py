@@ -180,7 +180,7 @@ def identify_kinematics(model: Model, speed: float, radius: float) -> KinematicP
     except TrimError as exc:
         raise IdentificationError(f"cannot identify the NMPC kinematics at {speed} m/s on "
                                   f"a {abs(radius)} m radius: {exc}") from exc
-    state = np.asarray(x).reshape(model.n_mbc, 6)
+    state = np.asarray(x)[: model.n_plant].reshape(model.n_mbc, 6)
     tracks = np.asarray(u).reshape(model.n_mbc, 2)
     tread = np.array([m.tread for m in model.params.mbcs])
     vx, vy, omega = state[:, 3], state[:, 4], state[:, 5]

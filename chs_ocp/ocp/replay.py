@@ -54,7 +54,7 @@ def replay(result: Result, model: Model, dt: float = 0.05,
     upto = t[t <= sim.t[-1] + 1e-9]
     states = np.column_stack([np.interp(upto, sim.t, col) for col in sim.x.T])
     ref = np.asarray(result.x)[: upto.size]
-    pose = (states - ref).reshape(upto.size, model.n_mbc, 6)
+    pose = (states - ref)[:, : model.n_plant].reshape(upto.size, model.n_mbc, 6)
     distance = np.hypot(pose[..., 0], pose[..., 1])
     metrics = {
         "success": bool(sim.success), "message": sim.message,
