@@ -144,3 +144,42 @@ def test_bench_mpc_quick(bench, tmp_path):
                                     "median_ms", "p95_ms", "max_ms", "fallbacks"})
     assert [r["controller"] for r in rows] == ["centralized", "centralized RTI"]
     assert all(r["fallbacks"] == 0 and r["min_clearance_m"] > 0.0 for r in rows)
+
+
+def test_bench_codegen_quick(bench, tmp_path):
+    mod = bench("bench_codegen")
+    if mod.codegen.find_compiler() is None:
+        pytest.skip("no C compiler: bench_codegen has nothing to measure")
+    rows = mod.main(["--quick", "--out", str(tmp_path)])
+    check_outputs(tmp_path, "codegen", {"case", "vm", "compiled", "speedup"})
+    assert [r["case"].split()[0] for r in rows] == ["dynamics", "Jacobian", "simulate",
+                                                     "simulate"]
+    assert all(r["vm"] > 0 and r["compiled"] > 0 and r["speedup"] > 0 for r in rows)
+    assert all(r["max_diff"] < 1e-9 for r in rows)  # the compiled code gives the VM's values
+
+
+def test_bench_formulation_quick(bench, tmp_path):
+    rows = bench("bench_formulation").main(["--quick", "--out", str(tmp_path)])
+    check_outputs(tmp_path, "formulation", {"section", "formulation"})
+    sections = {s: [r for r in rows if r["section"] == s] for s in ("spectrum", "turn", "scaling")}
+    assert len(rows) == sum(map(len, sections.values()))
+    states = {r["state"] for r in sections["spectrum"]}
+    limits = {(r["state"], r["formulation"]): r["rk4_limit_ms"] for r in sections["spectrum"]}
+    assert len(states) == 4 and set(limits) == {(s, f) for s in states
+                                                for f in ("seed", "relaxed")}
+    # the stiff modes of the seed's smoothed contacts are gone in every state
+    assert all(limits[s, "relaxed"] > 20.0 > 2.0 > limits[s, "seed"] for s in states)
+    turn = sections["turn"]
+    assert {(r["formulation"], r["code"], r["method"]) for r in turn} == {
+        (f, c, m) for f in ("seed", "relaxed") for c in ("compiled", "VM")
+        for m in ("cvodes", "rk4")}
+    assert all(r["completed"] and r["real_time_factor"] > 0 for r in turn)
+    # one input schedule: the two codes give the same answer
+    errors = {(r["formulation"], r["code"], r["settings"], r["dt"]): r["final_pos_err_m"]
+              for r in turn}
+    for (name, _, settings, dt), err in errors.items():
+        assert err == pytest.approx(errors[name, "VM", settings, dt], rel=1e-3, abs=1e-9)
+    assert {(r["n_mbc"], r["formulation"]) for r in sections["scaling"]} == {
+        (n, f) for n in (1, 2) for f in ("seed", "relaxed")}
+    md = (tmp_path / "formulation.md").read_text()
+    assert "### Spectra" in md and "### Per-MBC cost" in md and "**PASS**" in md

@@ -237,3 +237,26 @@ def test_runs_work_on_a_relaxed_plant(tmp_path, monkeypatch):
     metrics = mpc.metrics  # success needs the whole route (150 s): the first 20 s here
     assert metrics["fallbacks"] == 0 and metrics["min_clearance_m"] > 0.3
     assert metrics["min_dolly_margin_m"] > 0.5 and max(metrics["final_lateral_offset_m"]) < 0.05
+
+
+def test_default_cvodes_of_a_relaxed_model_is_adams_and_accurate(relaxed):
+    """cvodes integrates a relaxed model with Adams (no fast modes): the default run is the
+    Adams run, within 1e-4 m of a tight BDF reference; a seed model keeps BDF."""
+    def schedule(t, x):
+        k = min(max((t - 2.0) / 10.0, 0.0), 1.0)
+        return np.array([0.5 * (1 + 0.04 * k), 0.5 * (1 - 0.04 * k)] * 3)
+
+    x0 = relaxed.initial_state(speed=0.5)
+    default = chs.simulate(relaxed, x0, schedule, 20.0)
+    adams = chs.simulate(relaxed, x0, schedule, 20.0, options=SimOptions(multistep="adams"))
+    reference = chs.simulate(relaxed, x0, schedule, 20.0,
+                             options=SimOptions(reltol=1e-12, abstol=1e-12, multistep="bdf",
+                                                max_num_steps=10**6))
+    np.testing.assert_array_equal(default.x, adams.x)
+    positions = [6 * j + k for j in range(3) for k in (0, 1)]
+    assert np.max(np.abs(default.x[-1, positions] - reference.x[-1, positions])) < 1e-4
+    seed = relaxed.seed()
+    xs = seed.initial_state(speed=0.5)
+    np.testing.assert_array_equal(
+        chs.simulate(seed, xs, schedule, 5.0).x,
+        chs.simulate(seed, xs, schedule, 5.0, options=SimOptions(multistep="bdf")).x)

@@ -115,6 +115,11 @@ class SimOptions:
     compile : str
         ``"auto"``: compiled C of the dynamics (cached) when a C compiler exists;
         ``"never"``: CasADi's virtual machine (see the module docstring).
+    multistep : str
+        cvodes' method: ``"bdf"`` (with Newton iterations: for stiff models), ``"adams"``
+        (with functional iterations: for non-stiff ones) or ``"auto"``: Adams for a model of
+        the relaxed formulation (no fast modes, ``docs/formulation.md``; 4x faster there),
+        BDF otherwise.
     """
 
     reltol: float = quantity("-", "relative tolerance of cvodes and idas", default=1e-8,
@@ -129,6 +134,9 @@ class SimOptions:
     compile: Literal["auto", "never"] = choice(
         "compiled C of the dynamics: auto (cached, when a C compiler exists) or never "
         "(CasADi's virtual machine)", default="auto")
+    multistep: Literal["auto", "bdf", "adams"] = choice(
+        "cvodes' method: bdf (stiff), adams (non-stiff) or auto (adams for the relaxed "
+        "formulation)", default="auto")
 
 
 def parse_method(method: Method | str | None) -> Method:
@@ -235,11 +243,13 @@ def plant_function(dynamics: ca.Function, options: SimOptions) -> ca.Function:
 
 
 def build_integrator(
-    dynamics: ca.Function, method: Method, substeps: int | None, options: SimOptions
+    dynamics: ca.Function, method: Method, substeps: int | None, options: SimOptions,
+    stiff: bool = True,
 ) -> ca.Function:
     """One-interval integrator of ``dx/ds = h f(x, u)``, ``s in [0, 1]``, with ``p = h`` [s].
 
-    Inputs ``x0`` (nx,), ``u`` (nu,), ``p`` (1,); output ``xf`` (nx,) at ``s = 1``.
+    Inputs ``x0`` (nx,), ``u`` (nu,), ``p`` (1,); output ``xf`` (nx,) at ``s = 1``. ``stiff``
+    chooses cvodes' method when ``options.multistep`` is ``"auto"``.
     """
     try:
         f = dynamics.expand()
@@ -257,6 +267,9 @@ def build_integrator(
             "abstol": options.abstol,
             "max_num_steps": options.max_num_steps,
         }
+        adams = options.multistep == "adams" or (options.multistep == "auto" and not stiff)
+        if method is Method.CVODES and adams:
+            opts.update(linear_multistep_method="adams", nonlinear_solver_iteration="functional")
     elif method is Method.RK4:
         opts = {"number_of_finite_elements": substeps}
     else:

@@ -176,7 +176,8 @@ def simulate(
     dynamics = model.dynamics()
     substeps = fixed_step_substeps(meth, float(step), opts, dynamics, x_init, u_first)
     plant = plant_function(dynamics, opts)
-    integ = build_integrator(plant, meth, substeps, opts)
+    integ = build_integrator(plant, meth, substeps, opts,
+                             stiff=not getattr(model, "relaxed", False))
     build_time = time.perf_counter() - tic
     wall_start += build_time  # building (and compiling) is not part of the time loop
     interrupt = InterruptWatch()
