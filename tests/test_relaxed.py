@@ -260,3 +260,29 @@ def test_default_cvodes_of_a_relaxed_model_is_adams_and_accurate(relaxed):
     np.testing.assert_array_equal(
         chs.simulate(seed, xs, schedule, 5.0).x,
         chs.simulate(seed, xs, schedule, 5.0, options=SimOptions(multistep="bdf")).x)
+
+
+@pytest.mark.parametrize("case", ["start", "step", "stop"])
+def test_transients_converge_to_the_seeds(relaxed, case):
+    """Start from rest, a 4 % track-speed step into a turn, a stop: the relaxed transients
+    differ from the seed's only while the slip builds over its relaxation length and the shear
+    compliance unloads (a few cm, a heading lag of about 0.01 rad), and end in the same motion.
+    The stop is where the seed's formulation is singular: its cvodes run fails once the tracks
+    stand (the NaN of the stopped-track slip), so the seed is integrated with IDAS there; the
+    relaxed one takes the default cvodes to rest."""
+    seed = relaxed.seed()
+    run = {"start": (0.0, lambda t, x: np.full(6, 0.5)),
+           "step": (0.5, lambda t, x: np.array([0.52, 0.48] * 3) if t >= 1 else np.full(6, 0.5)),
+           "stop": (0.5, lambda t, x: np.zeros(6) if t >= 1 else np.full(6, 0.5))}
+    speed, schedule = run[case]
+    seed_run = chs.simulate(seed, seed.initial_state(speed=speed), schedule, 20.0,
+                            method="idas" if case == "stop" else None)
+    relaxed_run = chs.simulate(relaxed, relaxed.initial_state(speed=speed), schedule, 20.0)
+    assert seed_run.success and relaxed_run.success
+    a, b = seed_run.x[-1], relaxed_run.x[-1, :18]
+    velocities = [6 * j + k for j in range(3) for k in (3, 4, 5)]
+    positions = [6 * j + k for j in range(3) for k in (0, 1)]
+    headings = [6 * j + 2 for j in range(3)]
+    np.testing.assert_allclose(b[velocities], a[velocities], atol=1e-4)
+    assert np.max(np.abs(b[positions] - a[positions])) < (0.2 if case == "step" else 0.05)
+    assert np.max(np.abs(b[headings] - a[headings])) < 0.02
