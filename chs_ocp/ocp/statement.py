@@ -200,8 +200,11 @@ class OCP:
         unknowns = w * scale
         normal = ca.vertcat(*[unknowns[9 * j + 7] for j in range(params.n_pig)])
         eps = 0.0 if model.options.exact else params.smoothing.force
-        slope = smooth.abs_slope(normal, eps)
-        lhs, rhs = fns.system(x, vt, slope, smooth.abs_(normal, eps) - slope * normal)
+        if model.relaxed:  # the bristle capacities take |N| itself; the matrix has no friction
+            lhs, rhs = fns.system(x, vt, ca.DM.zeros(normal.numel()), smooth.abs_(normal, eps))
+        else:
+            slope = smooth.abs_slope(normal, eps)
+            lhs, rhs = fns.system(x, vt, slope, smooth.abs_(normal, eps) - slope * normal)
         zero = np.zeros(params.n_pig)
         rows = np.abs(np.array(fns.system(self.x0, self.u0, zero, zero)[0]) * scale).max(axis=1)
         residual = (ca.mtimes(lhs, unknowns) - rhs) / rows
@@ -209,9 +212,9 @@ class OCP:
         for j in range(n):
             rates += [*mbc.pose_rates(x[6 * j + 2], x[6 * j + 3 : 6 * j + 6]),
                       unknowns[9 * j : 9 * j + 3]]
-        zdot = ca.vertcat(*rates, a)
-        out = model.outputs()(x=x, u=vt)
         xdot = model.dynamics()(x, vt)
+        zdot = ca.vertcat(*rates, xdot[model.n_plant :], a)  # relaxed: the extra states' rates
+        out = model.outputs()(x=x, u=vt)
         parts = []
         for j in range(n):
             parts.append(xdot[6 * j + 3 : 6 * j + 6])
