@@ -279,9 +279,9 @@ class ChainSystem:
         s = ca.DM.zeros(self.n_links)
         r = ca.DM.zeros(self.n_links)
         w = w_prev = None
+        magnitudes = r  # relaxed: the |N| of the bristle capacities of the last solve
         for _ in range(iterations if self.n_links else 1):
-            w_prev = w
-            self.magnitudes = r  # the |N| of the relaxed capacities of this solve
+            w_prev, magnitudes = w, r
             w = _solve(*self.system(s, r))
             normal_forces = self.normal_forces(w)
             if self.relaxed:
@@ -289,6 +289,8 @@ class ChainSystem:
                 continue
             s = smooth.abs_slope(normal_forces, self.eps_f)
             r = smooth.abs_(normal_forces, self.eps_f) - s * normal_forces
+        if self.relaxed:  # the bristle forces and rates of that last solve, built once
+            self.dolly_forces, self.bristle_rates = self.bristles(magnitudes)
         if w_prev is None:
             residual = ca.SX(0)
         else:
@@ -318,7 +320,7 @@ class ChainSystem:
             vy, omega = self.nus[j][1], self.nus[j][2]
             lateral += lateral_rates(vy, omega, xe[2 * (n + j)], xe[2 * (n + j) + 1],
                                      p.formulation.lateral_time)
-        return [*slips, *lateral, *self.bristles(self.magnitudes)[1]]
+        return [*slips, *lateral, *self.bristle_rates]
 
     def output_values(self, w, residual) -> list:
         """Values of :func:`chs_ocp.physics.chain_names.output_names`, in order."""
@@ -326,7 +328,7 @@ class ChainSystem:
         for j, link in enumerate(self.links):
             forces = w[9 * j + 3 : min(9 * j + 9, self.size)]
             normal_force = forces[4]
-            friction = (self.bristles(self.magnitudes)[0][j] if self.relaxed else
+            friction = (self.dolly_forces[j] if self.relaxed else
                         link["sign_v"] * link["mu"] * (smooth.abs_(normal_force, self.eps_f)
                                                        + link["weight"]))
             by_name = {
