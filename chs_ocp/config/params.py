@@ -155,6 +155,13 @@ class ModelParams:
                                 f"and MBC {k + 2} overlap (centre distance rear_pin_offset + "
                                 f"pig.length + travel_min = {gap:g} m < {needed:g} m, the mean "
                                 f"body length)")
+        if (self.formulation.name == "relaxed" and dolly.friction == 0.0
+                and dolly.end_zone_friction > 0.0):
+            raise RuleError(("formulation.name", "dolly.friction"),
+                            "the relaxed formulation's dolly bristle needs friction > 0 where "
+                            "end_zone_friction > 0 (its sliding deflection mu (|N| + W) / "
+                            "rail_stiffness would vanish between the end zones); a "
+                            "frictionless dolly has friction = end_zone_friction = 0")
         return self
 
     @property

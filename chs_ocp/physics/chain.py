@@ -66,12 +66,17 @@ class ChainFunctions:
         linearization ``|N_k| = s_k N_k + r_k``; the exact oracle uses it with ``r = 0``.
     reach : casadi.Function
         ``reach(x)``: ``|b|/L`` of every link (>= 1: out of reach) and ``e_D`` of every dolly.
+    extra_rates : casadi.Function
+        ``rates = extra_rates(x, u, r)``: rates of the relaxed formulation's extra states with
+        the bristle capacities at ``|N_k| = r_k`` (:mod:`chs_ocp.physics.relaxed`; the
+        ``dynamics`` take ``r`` from their own solve); no rows for the seed's formulation.
     """
 
     dynamics: ca.Function
     outputs: ca.Function
     system: ca.Function
     reach: ca.Function
+    extra_rates: ca.Function
 
 
 def build_chain(params: ModelParams, options: ChainOptions | None = None) -> ChainFunctions:
@@ -87,7 +92,7 @@ def build_chain(params: ModelParams, options: ChainOptions | None = None) -> Cha
     Returns
     -------
     ChainFunctions
-        ``dynamics``, ``outputs``, ``system`` and ``reach``.
+        ``dynamics``, ``outputs``, ``system``, ``reach`` and ``extra_rates``.
     """
     options = options or ChainOptions()
     chain = ChainSystem(params, options)
@@ -109,7 +114,11 @@ def build_chain(params: ModelParams, options: ChainOptions | None = None) -> Cha
         ["x"],
         ["reach", "e_D"],
     )
-    return ChainFunctions(dynamics=dynamics, outputs=outputs, system=system, reach=reach)
+    rates = chain.extra_rates(chain.bristles(chain.r)[1]) if chain.relaxed else []
+    extra_rates = ca.Function("extra_rates", [x, u, chain.r], [ca.vertcat(*rates)],
+                              ["x", "u", "r"], ["rates"])
+    return ChainFunctions(dynamics=dynamics, outputs=outputs, system=system, reach=reach,
+                          extra_rates=extra_rates)
 
 
 def exact_accelerations(system: ca.Function, x, u) -> tuple[np.ndarray, int]:

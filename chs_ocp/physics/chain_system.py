@@ -192,6 +192,9 @@ class ChainSystem:
         """Relaxed: friction forces and bristle rates of the dollies for the normal-force
         magnitudes ``|N|`` (:func:`chs_ocp.physics.relaxed.bristle`)."""
         first = 4 * self.n
+        if self.params.dolly.end_zone_friction == 0.0:  # frictionless dollies: no bristle
+            zeros = [ca.SX(0)] * len(self.links)
+            return zeros, list(zeros)
         pairs = [bristle(self.params.formulation, self.extra[first + j], link["v_D"],
                          link["mu"] * (magnitudes[j] + link["weight"]))
                  for j, link in enumerate(self.links)]
@@ -308,11 +311,12 @@ class ChainSystem:
             parts += mbc.pose_rates(self.poses[j][2], self.nus[j])
             parts.append(w[9 * j : 9 * j + 3])
         if self.relaxed:
-            parts += self._extra_rates()
+            parts += self.extra_rates(self.bristle_rates)
         return ca.vertcat(*parts)
 
-    def _extra_rates(self) -> list:
-        """Rates of the slips, the filtered sliding velocities and the bristles."""
+    def extra_rates(self, bristle_rates) -> list:
+        """Rates of the slips, the filtered sliding velocities and the bristles (relaxed), the
+        bristles' given (:meth:`bristles`)."""
         p, n, xe = self.params, self.n, self.extra
         slips, lateral = [], []
         for j in range(n):
@@ -320,7 +324,7 @@ class ChainSystem:
             vy, omega = self.nus[j][1], self.nus[j][2]
             lateral += lateral_rates(vy, omega, xe[2 * (n + j)], xe[2 * (n + j) + 1],
                                      p.formulation.lateral_time)
-        return [*slips, *lateral, *self.bristle_rates]
+        return [*slips, *lateral, *bristle_rates]
 
     def output_values(self, w, residual) -> list:
         """Values of :func:`chs_ocp.physics.chain_names.output_names`, in order."""

@@ -15,7 +15,12 @@ from chs_ocp.config.model_file import ModelFileError, load_params
 from chs_ocp.config.params import GRAVITY, ModelParams
 from chs_ocp.physics import chain
 from chs_ocp.physics.chain import ChainFunctions, ChainOptions, pin_loads
-from chs_ocp.physics.relaxed import extra_state_names, n_extra_states, steady_extras
+from chs_ocp.physics.relaxed import (
+    extra_state_names,
+    extra_state_scales,
+    n_extra_states,
+    steady_extras,
+)
 from chs_ocp.physics.terrain import min_end_pressure
 
 ModelOptions = ChainOptions
@@ -82,6 +87,12 @@ class Model:
         s_L_1, ..., vyf_1, wf_1, ..., z_2, ...``)."""
         extra = extra_state_names(self.params) if self.relaxed else ()
         return (*chain.state_names(self.n_mbc), *extra)
+
+    def state_scales(self) -> np.ndarray:
+        """Typical magnitudes of the states, shape (:attr:`nx`,): 1 for the plant states (SI
+        units), :func:`chs_ocp.physics.relaxed.extra_state_scales` for the extra ones."""
+        extra = extra_state_scales(self.params) if self.relaxed else np.zeros(0)
+        return np.concatenate([np.ones(self.n_plant), extra])
 
     @property
     def input_names(self) -> tuple[str, ...]:

@@ -45,10 +45,10 @@ import math
 import casadi as ca
 import numpy as np
 
-from chs_ocp.config.params import FormulationParams, MBCParams, ModelParams
+from chs_ocp.config.params import GRAVITY, FormulationParams, MBCParams, ModelParams
 
-__all__ = ["bristle", "extra_state_names", "lateral_rates", "n_extra_states",
-           "relaxation_length", "slip_rate", "steady_extras"]
+__all__ = ["bristle", "extra_state_names", "extra_state_scales", "lateral_rates",
+           "n_extra_states", "relaxation_length", "slip_rate", "steady_extras"]
 
 
 def n_extra_states(params: ModelParams) -> int:
@@ -67,6 +67,26 @@ def extra_state_names(params: ModelParams) -> tuple[str, ...]:
     lateral = [f"{name}_{i}" for i in range(1, n + 1) for name in ("vyf", "wf")]
     bristles = [f"z_{k}" for k in range(2, n + 1 + int(params.tail))]
     return (*slips, *lateral, *bristles)
+
+
+def extra_state_scales(params: ModelParams) -> np.ndarray:
+    """Typical magnitudes of the extra states (for the scaling of optimization variables).
+
+    Slips 0.1 [-]; filtered sliding velocities 0.1 m/s and 0.1 rad/s; bristles the sliding
+    deflection ``F_c / sigma0`` of a dolly carrying one MBC's weight, ``mu m g / sigma0`` [m].
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_extra_states(params),)
+        Positive scales (empty for the seed's formulation).
+    """
+    if params.formulation.name != "relaxed":
+        return np.zeros(0)
+    n_dollies = n_extra_states(params) - 4 * params.n_mbc
+    deflection = (params.dolly.friction * params.mbcs[0].mass * GRAVITY
+                  / params.formulation.rail_stiffness)
+    return np.concatenate([np.full(4 * params.n_mbc, 0.1),
+                           np.full(n_dollies, max(deflection, 1e-6))])  # 0: frictionless
 
 
 def relaxation_length(formulation: FormulationParams, mbc: MBCParams) -> float:
