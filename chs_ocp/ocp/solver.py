@@ -175,7 +175,9 @@ def solve(
         opti.subject_to(opti.bounded(*problem.time_bounds, big_t))
 
     dynamics = Dynamics(problem.augmented_dynamics(),
-                        problem.augmented_dae() if method.needs_dae else None)
+                        problem.augmented_dae() if method.needs_dae else None,
+                        np.r_[model.state_scales(), np.ones(nu)])
+    opti.set_linear_scale(z, np.tile(dynamics.row_scale(), (1, n + 1)))
     method.add_dynamics(opti, dynamics, z, acc, h)
     groups = constraint_groups(problem, x, vt, acc)
     opti.subject_to(z[:, 0] == np.r_[problem.x0, problem.u0])

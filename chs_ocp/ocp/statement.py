@@ -212,8 +212,9 @@ class OCP:
         for j in range(n):
             rates += [*mbc.pose_rates(x[6 * j + 2], x[6 * j + 3 : 6 * j + 6]),
                       unknowns[9 * j : 9 * j + 3]]
+        extra = fns.extra_rates(x, vt, smooth.abs_(normal, eps))  # relaxed, at the unknown N
+        zdot = ca.vertcat(*rates, extra, a)
         xdot = model.dynamics()(x, vt)
-        zdot = ca.vertcat(*rates, xdot[model.n_plant :], a)  # relaxed: the extra states' rates
         out = model.outputs()(x=x, u=vt)
         parts = []
         for j in range(n):

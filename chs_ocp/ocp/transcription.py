@@ -60,10 +60,21 @@ class Dynamics:
         ``zdot = ode(z, a)`` (SX, expandable).
     dae : SemiExplicitDAE or None
         The same dynamics in semi-explicit DAE form (for ``DirectCollocation(implicit=True)``).
+    scale : numpy.ndarray or None, shape (nz,)
+        Typical magnitudes of the state's rows: the solver works with ``z / scale`` and with
+        the defects divided by ``scale`` (the collocation states too), so that states of very
+        different sizes (e.g. a dolly bristle of a millimetre) are resolved alike.
     """
 
     ode: ca.Function
     dae: SemiExplicitDAE | None = None
+    scale: np.ndarray | None = None
+
+    def row_scale(self) -> np.ndarray:
+        """``scale`` as a column, shape (nz, 1) (ones when there is none)."""
+        if self.scale is None:
+            return np.ones((self.ode.size1_in(0), 1))
+        return np.asarray(self.scale, dtype=float).reshape(-1, 1)
 
 
 @dataclass(frozen=True)
@@ -116,7 +127,7 @@ class MultipleShooting:
         phi = ca.integrator("phi", self.integrator, dae, 0.0, 1.0,
                             {"number_of_finite_elements": self.substeps})
         end = phi.map(self.intervals)(x0=z[:, :-1], u=a, p=ca.repmat(h, 1, self.intervals))
-        opti.subject_to(z[:, 1:] == end["xf"])
+        opti.subject_to((z[:, 1:] - end["xf"]) / dynamics.row_scale() == 0)
 
 
 @dataclass(frozen=True)
@@ -163,6 +174,8 @@ class DirectCollocation:
         tau = ca.collocation_points(d, self.scheme)
         c_mat, d_vec, _ = ca.collocation_coeff(tau)
         zc = opti.variable(nz, d * n)
+        scale = dynamics.row_scale()
+        opti.set_linear_scale(zc, np.tile(scale, (1, d * n)))
         guess = np.asarray(opti.debug.value(z, opti.initial())).reshape(nz, n + 1)
         weights = np.tile(np.asarray(tau), n)  # the node guesses interpolated linearly
         z_guess = (guess[:, np.repeat(np.arange(n), d)] * (1.0 - weights)
@@ -183,8 +196,9 @@ class DirectCollocation:
             rates = dynamics.ode.map(d * n)(zc, controls)
         for k in range(n):
             poly = ca.horzcat(z[:, k], zc[:, k * d : (k + 1) * d])
-            opti.subject_to(ca.mtimes(poly, c_mat) == h * rates[:, k * d : (k + 1) * d])
-            opti.subject_to(z[:, k + 1] == ca.mtimes(poly, d_vec))
+            opti.subject_to((ca.mtimes(poly, c_mat) - h * rates[:, k * d : (k + 1) * d]) / scale
+                            == 0)
+            opti.subject_to((z[:, k + 1] - ca.mtimes(poly, d_vec)) / scale == 0)
 
 
 Transcription = MultipleShooting | DirectCollocation
