@@ -1,15 +1,20 @@
 """LQR vs PID path following of one MBC and the 3-MBC train: trim cases and a crosscut turn.
 
-Trims the model, linearizes it in path coordinates, designs a sampled LQR (dlqr on the ZOH
-model of the free-dolly design model at the control period; also the same LQR designed on the
-locked-dolly linearization, to show why it fails) and a per-MBC PI(D) heading-and-offset
-controller, and runs them on the nonlinear simulator with the track speeds saturated:
+Trims the model (the relaxed formulation of the model files), linearizes it in path
+coordinates, designs two sampled LQRs (dlqr on the ZOH model at the control period): on the
+nominal linearization (the default for a relaxed model: track slips, lateral filters and dolly
+bristles in the feedback, the dolly friction weighted against its capacity) and on the
+free-dolly model (the seed formulation's design, which regulates the dolly positions and
+neglects the contact compliances); and a per-MBC PI(D) heading-and-offset controller. It runs
+them on the nonlinear simulator with the track speeds saturated:
 
 - straight and 25 m-turn trims of one MBC and of the train, from 0.3 m lateral offset and
   3 deg heading error (40 s);
 - the train along entry 1 turning left into crosscut 2 of a room-and-pillar panel at 0.5 m/s,
   placed on the path with MBC 1 20 m along it and 0.3 m left of it, until MBC 3 is 40 m past
-  the turn (gains of the straight trim, curvature feed-forward). The default panel (6 m
+  the turn (gains of the straight trim, curvature feed-forward; the LQRs' reference is the
+  steady motion at each MBC's path curvature, between the straight trim and the trim at the
+  turn's radius). The default panel (6 m
   openings, 90 deg) has no centreline path the train fits through (the 12.2 m pigs cut the
   inner pillar corner), so two wider panels are used: 90 deg with 10 m openings and a 8 m
   turn, and 60 deg crosscuts with 8 m openings and a 12 m turn (the best clearance of a train
@@ -17,15 +22,16 @@ controller, and runs them on the nonlinear simulator with the track speeds satur
 
 Writes ``results/lqr_design/``: ``comparison.md``, ``comparison.json``, Bode and step plots of
 the key transfer functions, the closed-loop lateral offsets and, for the mine cases, top views
-of the train among the pillars.
+of the train among the pillars (``<case>_<lqr|lqr_free|pid>_topview.png``). The table's
+"max dolly slide" is the largest travel of a dolly on its MBC during the run.
 
     python problems/lqr_design.py [--out DIR] [--t-final 40] [--quick]
 
 ``--t-final T``: duration of the trim cases [s] (default 40; 10 with ``--quick``).
 ``--quick``: the same pipeline on three cases, about 40 s of CPU instead of 9 minutes: the
-straight trim of one MBC, the 25 m-turn trim of the train (where the locked-dolly design drives
-a dolly into its limit) and the 90 deg crosscut for its first 10 s only (the train still on
-the entry, the 0.3 m offset being removed).
+straight trim of one MBC, the 25 m-turn trim of the train (where the seed formulation's
+locked-dolly design drives a dolly into its limit) and the 90 deg crosscut for its first 10 s
+only (the train still on the entry, the 0.3 m offset being removed).
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 from matplotlib.patches import Polygon
 
 import chs_ocp as chs
@@ -72,16 +79,22 @@ def fmt(values) -> str:
 
 
 def controllers(model, tr, reference=None) -> list:
-    """The compared controllers on a reference (default the trim's line or circle)."""
+    """The compared controllers ``(file key, label, controller)`` on a reference (default the
+    trim's line or circle)."""
+    lqr = partial(design_lqr, model, tr, dt=DT, max_track_speed=MAX_TRACK_SPEED,
+                  reference=reference)
     return [
-        ("LQR", design_lqr(model, tr, dt=DT, max_track_speed=MAX_TRACK_SPEED,
-                           reference=reference)[0]),
-        ("LQR (locked-dolly design)", design_lqr(model, tr, dt=DT,
-                                                 max_track_speed=MAX_TRACK_SPEED,
-                                                 reference=reference, free_dollies=False)[0]),
-        ("PID", PIDController(model, tr, MAX_TRACK_SPEED, reference,
-                              gains=design_pid(model, tr))),
+        ("lqr", "LQR (nominal design)", lqr(free_dollies=False)[0]),
+        ("lqr_free", "LQR (free-dolly design)", lqr(free_dollies=True)[0]),
+        ("pid", "PID", PIDController(model, tr, MAX_TRACK_SPEED, reference,
+                                     gains=design_pid(model, tr))),
     ]
+
+
+def dolly_slide(res, model) -> float | None:
+    """Largest travel of a dolly on its MBC during a run [m] (None for one MBC)."""
+    slides = [float(np.ptp(res.outputs[f"e_D_{k}"])) for k in range(2, model.n_mbc + 1)]
+    return max(slides) if slides else None
 
 
 def mine_background(layout: MineLayout, path):
@@ -144,30 +157,33 @@ def main(argv: list[str] | None = None) -> list[dict]:
         if case["reference"] is None:
             plot_key_transfers(path_error_model(model, tr, name=tag), args.out, tag)
         fig, ax = plt.subplots(figsize=(8, 4))
-        for (label, controller), style in zip(controllers(model, tr, case["reference"]),
-                                              ("-", ":", "--"), strict=True):
+        for (key, label, controller), style in zip(controllers(model, tr, case["reference"]),
+                                                   ("-", ":", "--"), strict=True):
             res = case["run"](controller)
             rows.append({"case": tag, "description": case["description"],
-                         "controller": label, "message": res.message, **res.metrics})
+                         "controller": label, "message": res.message, **res.metrics,
+                         "max_dolly_slide_m": dolly_slide(res, model)})
             print(f"{tag} {label}: success {res.success} {res.message}", flush=True)
             for i in range(model.n_mbc):
                 ax.plot(res.t, res.outputs[f"ey_{i + 1}"], style, color=f"C{i}",
                         label=f"{label} MBC {i + 1}")
-            if case["background"] is not None and label != "LQR (locked-dolly design)":
+            if case["background"] is not None:
                 fig_top = path_figure(res, model, background=case["background"])
-                save_png(fig_top, args.out / f"{tag}_{label.lower()}_topview.png")
+                save_png(fig_top, args.out / f"{tag}_{key}_topview.png")
         ax.set(xlabel="t [s]", ylabel="lateral offset e_y [m]", title=case["description"])
         ax.grid(True, alpha=0.3)
         ax.legend(ncol=3, fontsize=7)
         fig.savefig(args.out / f"{tag}_closed_loop.png", dpi=110, bbox_inches="tight")
         plt.close(fig)
     lines = ["| case | controller | success | max e_y [m] | rms e_y [m] | settling (3 cm) [s] "
-             "| min clearance [m] | min dolly margin [m] | max track speed [m/s] |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| min clearance [m] | min dolly margin [m] | max dolly slide [m] "
+             "| max track speed [m/s] |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     lines += [f"| {r['case']} | {r['controller']} | {r['success']} | "
               f"{fmt(r['max_lateral_offset_m'])} | {fmt(r['rms_lateral_offset_m'])} | "
               f"{fmt(r['settling_time_s'])} | {fmt(r.get('min_clearance_m'))} | "
-              f"{fmt(r['min_dolly_margin_m'])} | {r['max_track_speed_m_s']:.3g} |"
+              f"{fmt(r['min_dolly_margin_m'])} | {fmt(r['max_dolly_slide_m'])} | "
+              f"{r['max_track_speed_m_s']:.3g} |"
               for r in rows]
     failures = [f"- {r['case']}, {r['controller']}: {r['message']}" for r in rows
                 if not r["success"]]

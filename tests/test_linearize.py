@@ -11,6 +11,7 @@ import pytest
 import scipy.io
 
 from chs_ocp.config.params import GRAVITY
+from chs_ocp.control.feedback import feedback_model
 from chs_ocp.control.linearize import (
     controllability,
     discretize,
@@ -18,7 +19,7 @@ from chs_ocp.control.linearize import (
     linearize,
     load_linear_model,
     path_error_model,
-    path_state_names,
+    path_states,
     save_linear_model,
     stability,
 )
@@ -27,8 +28,9 @@ from chs_ocp.physics.model import load_model
 from chs_ocp.sim.simulate import SimOptions, simulate
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-ONE = load_model(MODELS / "mbc_coal_dust.toml")
+ONE = load_model(MODELS / "mbc_coal_dust.toml")  # the relaxed formulation (the files' default)
 CHAIN = load_model(MODELS / "chs_3mbc.toml")
+SEED_CHAIN = CHAIN.seed()  # the seed's formulation: 6N states
 
 
 def central_differences(fn, x, u, h=1e-7):
@@ -51,17 +53,19 @@ def central_differences(fn, x, u, h=1e-7):
 
 
 def operating_points(model, rng):
-    """Two trims and two random nearby states of the model."""
+    """Two trims and two random nearby states of the model (a relaxed model's extra states
+    perturbed by a tenth of their scales: bristles inside their elastic range)."""
     points = [tuple(trim(model, 0.5)), tuple(trim(model, 0.5, 25.0))]
+    scales = np.concatenate([np.tile([0.05, 0.05, 0.02, 0.05, 0.02, 0.02], model.n_mbc),
+                             0.1 * model.state_scales()[model.n_plant:]])
     for _ in range(2):
         x, u = points[1]
-        dx = rng.normal(0.0, 1.0, model.nx) * np.tile([0.05, 0.05, 0.02, 0.05, 0.02, 0.02],
-                                                       model.n_mbc)
+        dx = rng.normal(0.0, 1.0, model.nx) * scales
         points.append((x + dx, u + rng.normal(0.0, 0.05, model.nu)))
     return points
 
 
-@pytest.mark.parametrize("model", [ONE, CHAIN], ids=["one", "chain"])
+@pytest.mark.parametrize("model", [ONE, CHAIN, SEED_CHAIN], ids=["one", "chain", "chain-seed"])
 def test_jacobians_match_central_differences(model):
     """A and B (CasADi, exact) match central differences to 1e-6, relative to their norm."""
     rng = np.random.default_rng(1)
@@ -90,7 +94,7 @@ def test_named_and_path_outputs():
 def test_small_steps_error_shrinks_quadratically():
     """Linear vs nonlinear response to a track-speed-difference step: halve it, error / 4."""
     tr = trim(ONE, 0.5, 10.0)
-    full = path_error_model(ONE, tr, outputs=path_state_names(1))
+    full = path_error_model(ONE, tr, outputs=path_states(ONE))
     t = np.linspace(0.0, 3.0, 61)
     errors = []
     for size in (0.02, 0.01, 0.005):
@@ -107,16 +111,30 @@ def test_small_steps_error_shrinks_quadratically():
     assert all(3.4 < r < 4.6 for r in ratios), ratios
 
 
-def test_path_model_at_trim():
-    """At a trim the path coordinates move only along the path; s_1 is a pure output."""
-    for model in (ONE, CHAIN):
-        tr = trim(model, 0.5, -25.0)
-        sys = path_error_model(model, tr)
-        assert sys.output_labels[:2] == ["ey_1", "epsi_1"]
-        np.testing.assert_allclose(sys.A[:, 0], 0.0, atol=1e-9)
-        report = controllability(sys)
+@pytest.mark.parametrize("model", [ONE, CHAIN, SEED_CHAIN], ids=["one", "chain", "chain-seed"])
+def test_path_model_at_trim(model):
+    """At a trim the path coordinates move only along the path; s_1 is a pure output.
+
+    Controllable, except for the relaxed train's dollies: sticking, ``dz_k/dt = v_D_k =
+    de_D_k/dt``, so ``z_k - e_D_k`` is invariant, a left null vector of ``[A, B]`` per dolly
+    (uncontrollable modes at 0); the feedback model without them is controllable.
+    """
+    tr = trim(model, 0.5, -25.0)
+    sys = path_error_model(model, tr)
+    assert sys.output_labels[:2] == ["ey_1", "epsi_1"]
+    assert sys.state_labels == list(path_states(model))
+    np.testing.assert_allclose(sys.A[:, 0], 0.0, atol=1e-9)
+    report = controllability(sys)
+    assert report["gramian_eigenvalues"] is None  # integrators: A is not Hurwitz
+    invariants = model.n_mbc - 1 if model.relaxed else 0
+    singular = np.linalg.svd(np.hstack([sys.A, sys.B]), compute_uv=False)
+    assert np.sum(singular < 1e-12 * singular[0]) == invariants
+    assert all(abs(complex(*mode)) < 1e-8 for mode in report["uncontrollable"])
+    if invariants == 0:
         assert report["rank"] == model.nx and report["uncontrollable"] == []
-        assert report["gramian_eigenvalues"] is None  # integrators: A is not Hurwitz
+    else:
+        feedback = feedback_model(model, tr, free_dollies=False)
+        assert controllability(feedback)["rank"] == feedback.nstates == model.nx - model.n_mbc
 
 
 def test_controllability_detects_an_uncontrollable_mode():
@@ -133,14 +151,23 @@ def test_controllability_detects_an_uncontrollable_mode():
 def test_yaw_damping_scales_as_one_over_eps():
     """Near-straight caveat: d(M_r)/d(omega) = -mu_y W l^2 / (12 eps) at straight running.
 
-    The yaw-damping entry A[omega, omega] is that over the yaw inertia plus a track-slip part
-    that does not depend on eps, so its smoothing part (and the yaw pole) scales as 1/eps.
+    Seed formulation: the yaw-damping entry A[omega, omega] is that over the yaw inertia plus
+    a track-slip part that does not depend on eps, so its smoothing part (and the yaw pole)
+    scales as 1/eps. Relaxed formulation: the same slope, of the turning moment in the
+    filtered yaw rate ``wf`` (the lateral compliance in series), none in ``omega`` itself.
     """
     mbc, terrain = ONE.params.mbcs[0], ONE.params.terrain
     coulomb = terrain.mu_y * mbc.mass * GRAVITY * mbc.track_length**2 / 12.0
     slip_parts, entries = [], []
     for eps in (0.03, 0.015, 0.0075):
-        model = load_model(MODELS / "mbc_coal_dust.toml", overrides={"smoothing.velocity": eps})
+        relaxed = load_model(MODELS / "mbc_coal_dust.toml",
+                             overrides={"smoothing.velocity": eps})
+        x, u = trim(relaxed, 0.5)
+        sys = linearize(relaxed, x, u, outputs=["M_r_1"])
+        assert sys.C[0, 5] == 0.0
+        assert sys.C[0, relaxed.state_names.index("wf_1")] * eps == pytest.approx(-coulomb,
+                                                                                  rel=1e-6)
+        model = relaxed.seed()
         x, u = trim(model, 0.5)
         sys = linearize(model, x, u, outputs=["M_r_1"])
         dmr = sys.C[0, 5]

@@ -258,41 +258,44 @@ def test_crosscut_turn_min_time_near_the_documented_optimum(tmp_path):
 
 
 def test_lqr_design_quick(tmp_path):
-    """``lqr_design.py --quick``: the trims, linear models, LQR and PID designs and closed loops
-    of three cases, 10 s each.
+    """``lqr_design.py --quick``: the trims, linear models, the LQRs of the nominal and of the
+    free-dolly design, the PID and their closed loops in three cases, 10 s each (relaxed
+    model files).
 
-    - One MBC, straight: LQR and PID remove 0.3 m / 3 deg; the LQR is inside the 3 cm band
-      by 10 s (measured 7.9 s; test_lincontrol: settling < 15 s).
-    - Train in the 25 m turn: the free-dolly LQR brings every MBC within 4 cm of the circle in
-      10 s (as test_lincontrol); the same LQR designed on the locked-dolly linearization drives
-      dolly 3 into its travel limit (the README's caveat).
+    - One MBC, straight: LQR and PID remove 0.3 m / 3 deg; the nominal LQR is inside the 3 cm
+      band by 10 s (measured 8.1 s; test_lincontrol: settling < 15 s).
+    - Train in the 25 m turn: both LQRs bring every MBC within 4 cm of the circle in 10 s (as
+      test_lincontrol); the nominal design holds the dollies (they slide 1 cm), the free-dolly
+      design lets them slide (23 cm).
     - 90 deg crosscut (10 m openings), first 10 s on the entry: the pillars' ribs are the
       entry's straight sides (their corners lie on them), so an MBC (length l, width w) whose
       centre is ``e`` off the centreline and whose heading is ``eps`` off the path keeps at
       least ``W / 2 - w / 2 - e - (l / 2) sin(eps) - (w / 2) (1 - cos(eps))`` from them (its
       farthest corner); with the run's largest ``e`` and ``eps`` that is a lower bound of the
-      exact clearance (2.74 m LQR, 2.62 m PID against 2.87 m and 2.90 m measured). The pigs,
-      narrower and inside the MBCs' track, keep more.
+      exact clearance (2.49 m nominal LQR, 2.57 m PID against 2.66 m and 2.89 m measured).
+      The pigs, narrower and inside the MBCs' track, keep more.
     """
     run_script("lqr_design", tmp_path, "--quick")
     tags = ("mbc_coal_dust_straight", "chs_3mbc_R25", "chs_3mbc_crosscut90_W10_R8")
+    nominal, free = "LQR (nominal design)", "LQR (free-dolly design)"
     assert_files(tmp_path, "comparison.md", "comparison.json",
                  *(f"{tag}_{kind}.png" for tag in tags[:2] for kind in ("bode", "step")),
                  *(f"{tag}_closed_loop.png" for tag in tags),
-                 *(f"{tags[2]}_{c}_topview.png" for c in ("lqr", "pid")))
+                 *(f"{tags[2]}_{c}_topview.png" for c in ("lqr", "lqr_free", "pid")))
     rows = {(r["case"], r["controller"]): r
             for r in json.loads((tmp_path / "comparison.json").read_text())}
     assert {case for case, _ in rows} == set(tags)
-    one = rows[(tags[0], "LQR")]
+    one = rows[(tags[0], nominal)]
     assert one["success"] and one["settling_time_s"][0] is not None
     assert one["settling_time_s"][0] < 10.0
     assert rows[(tags[0], "PID")]["success"]
-    train = rows[(tags[1], "LQR")]
-    assert train["success"] and max(map(abs, train["final_lateral_offset_m"])) < 0.04
-    locked = rows[(tags[1], "LQR (locked-dolly design)")]
-    assert not locked["success"] and "dolly 3" in locked["message"]
+    for label in (nominal, free):
+        train = rows[(tags[1], label)]
+        assert train["success"] and max(map(abs, train["final_lateral_offset_m"])) < 0.04
+    assert rows[(tags[1], nominal)]["max_dolly_slide_m"] < 0.03
+    assert rows[(tags[1], free)]["max_dolly_slide_m"] > 0.1
     body = load_model(MODELS / "chs_3mbc.toml").params.mbcs[0]
-    for controller in ("LQR", "PID"):
+    for controller in (nominal, free, "PID"):
         mine = rows[(tags[2], controller)]
         assert mine["success"]
         eps = math.radians(max(mine["max_heading_error_deg"]))

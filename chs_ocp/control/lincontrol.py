@@ -8,8 +8,11 @@ with a curvature feed-forward and saturated track speeds
 
 - :class:`LQRController` (:mod:`chs_ocp.control.lqr`): state feedback
   ``u = u_ff - K (z - z_ref)`` on the measured coordinates of :func:`feedback_model`
-  (:mod:`chs_ocp.control.feedback`: per MBC ``e_y, e_psi, v_x, v_y, omega``, and the dolly
-  position ``e_D_i`` carried by MBC i >= 2, linearized with free dollies);
+  (:mod:`chs_ocp.control.feedback`: per MBC ``e_y, e_psi, v_x, v_y, omega``; for a relaxed
+  model the nominal linearization, with the track slips, lateral filter states and dolly
+  bristle deflections; for a seed model the free-dolly linearization, with the dolly
+  position ``e_D_i`` carried by MBC i >= 2), ``z_ref`` the steady motion at the reference
+  curvature;
 - :class:`PIDController` (:mod:`chs_ocp.control.pid`): per MBC a track-speed difference from
   the heading error and the lateral offset with integral action, gains from
   :func:`design_pid`.
@@ -27,7 +30,12 @@ import math
 import control
 import numpy as np
 
-from chs_ocp.control.feedback import feedback_model, feedback_names, free_dolly_model
+from chs_ocp.control.feedback import (
+    feedback_coordinates,
+    feedback_model,
+    free_dolly_model,
+    nominal_design,
+)
 from chs_ocp.control.lqr import LQRController, LQRWeights, design_lqr
 from chs_ocp.control.pathfollow import offset_state, run_closed_loop
 from chs_ocp.control.pid import PIDController, PIDGains, design_pid, pid_transfer
@@ -43,10 +51,11 @@ __all__ = [
     "closed_loop",
     "design_lqr",
     "design_pid",
+    "feedback_coordinates",
     "feedback_model",
-    "feedback_names",
     "free_dolly_model",
     "loop_margins",
+    "nominal_design",
     "pid_transfer",
 ]
 

@@ -43,6 +43,7 @@ from chs_ocp.control.pathcoords import (
     frenet_state,
     path_dynamics,
     path_state_names,
+    path_states,
 )
 from chs_ocp.control.trim import ReferencePath, Trim, trim
 from chs_ocp.physics.model import Model
@@ -58,6 +59,7 @@ __all__ = [
     "load_linear_model",
     "path_error_model",
     "path_state_names",
+    "path_states",
     "plot_key_transfers",
     "run_linearize",
     "save_linear_model",
@@ -122,8 +124,8 @@ def linearize(
     model : Model
         The model (smoothed or exact; the exact one is not differentiable at zero sliding
         speeds).
-    x : array_like, shape (6N,)
-        State of the operating point.
+    x : array_like, shape (nx,)
+        State of the operating point (a relaxed model's extra states included).
     u : array_like, shape (2N,)
         Track speeds of the operating point [m/s].
     outputs : sequence of str, optional
@@ -139,7 +141,7 @@ def linearize(
     Returns
     -------
     control.StateSpace
-        Continuous-time, A (6N, 6N), B (6N, 2N), C (ny, 6N), D (ny, 2N) from exact CasADi
+        Continuous-time, A (nx, nx), B (nx, 2N), C (ny, nx), D (ny, 2N) from exact CasADi
         Jacobians, labelled with the model's state, input and output names.
     """
     fn, available = _jacobians(model, path)
@@ -165,7 +167,7 @@ def path_error_model(
     trim : Trim
         Steady motion (:func:`chs_ocp.control.trim.trim`); its ``path`` is the reference.
     outputs : sequence of str, optional
-        Names among :func:`path_state_names` and the model's named outputs (e.g.
+        Names among :func:`path_states` and the model's named outputs (e.g.
         ``e_D_2``, the dolly position on MBC 2); default ``ey_i, epsi_i`` of every MBC
         (lateral offset [m], left positive, and heading error [rad]).
     name : str
@@ -174,10 +176,11 @@ def path_error_model(
     Returns
     -------
     control.StateSpace
-        Continuous-time, states :func:`path_state_names` (6N), inputs the track speeds (2N).
-        Time invariant on a circle as on a line (see :mod:`chs_ocp.control.pathcoords`).
+        Continuous-time, states :func:`path_states` (nx: the 6N path coordinates, then a
+        relaxed model's extra states), inputs the track speeds (2N). Time invariant on a
+        circle as on a line (see :mod:`chs_ocp.control.pathcoords`).
     """
-    states = path_state_names(model.n_mbc)
+    states = path_states(model)
     if outputs is None:
         outputs = [f"{k}_{i}" for i in range(1, model.n_mbc + 1) for k in ("ey", "epsi")]
     rows = _select(outputs, (*states, *model.output_names))
@@ -218,7 +221,7 @@ def run_linearize(
     tr = trim(model, speed, radius)
     out = Path(out_dir)
     glob = linearize(model, tr.x, tr.u, path=tr.path, name="chs_global")
-    path_sys = path_error_model(model, tr, outputs=path_state_names(model.n_mbc))
+    path_sys = path_error_model(model, tr, outputs=path_states(model))
     z0 = frenet_state(model, tr.path, tr.x)
     meta = {"trim": tr.to_dict(), "model": model.params.to_dict()}
     files = [*save_linear_model(glob, out / "linear_global", tr.x, tr.u, meta),

@@ -63,5 +63,5 @@ class PathController:
         """Path errors, feed-forward track speeds (2N,) and reference yaw rates (N,)."""
         e = self._tracker.errors(x)
         omega = self.trim.speed * e.curvature
-        half = 0.5 * (omega - self.trim.x[5::6]) * self._treads
+        half = 0.5 * (omega - self.trim.x[5 : self.model.n_plant : 6]) * self._treads
         return e, self.trim.u + np.ravel(np.column_stack([half, -half])), omega

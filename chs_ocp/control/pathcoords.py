@@ -11,8 +11,10 @@ error - with the exact kinematics of a line or circle of curvature ``kappa``::
 A trim is a rigid motion along the path, and the path is invariant under sliding along it,
 so this model is time invariant for a circle too (in global coordinates the linearization
 about a turn changes with the heading). The column of ``s_1`` is zero: the along-track
-position is a pure output. :func:`path_dynamics` builds the model and its Jacobians;
-:func:`frenet_state` maps a global state into these coordinates.
+position is a pure output. The extra states of a relaxed model (track slips, lateral filters,
+dolly bristles, :mod:`chs_ocp.physics.relaxed`) follow the 6N path coordinates unchanged.
+:func:`path_dynamics` builds the model and its Jacobians; :func:`frenet_state` maps a global
+state into these coordinates; :func:`path_states` names them.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 from chs_ocp.control.trim import ReferencePath
 from chs_ocp.physics.model import Model
 
-__all__ = ["PATH_STATE_NAMES", "frenet_state", "path_dynamics", "path_state_names"]
+__all__ = ["PATH_STATE_NAMES", "frenet_state", "path_dynamics", "path_state_names", "path_states"]
 
 PATH_STATE_NAMES = ("s", "ey", "epsi", "vx", "vy", "omega")
 """Per-MBC path-coordinate state names (MBC i >= 2 has ``ds`` instead of ``s``)."""
@@ -38,6 +40,12 @@ def path_state_names(n_mbc: int) -> tuple[str, ...]:
         for i in range(1, n_mbc + 1)
         for name in PATH_STATE_NAMES
     )
+
+
+def path_states(model: Model) -> tuple[str, ...]:
+    """Path-coordinate state names of a model (nx): :func:`path_state_names`, then the extra
+    states of a relaxed model (``s_R_1, ..., vyf_1, ..., z_2, ...``) unchanged."""
+    return (*path_state_names(model.n_mbc), *model.state_names[model.n_plant :])
 
 
 @functools.lru_cache(maxsize=64)
@@ -54,10 +62,10 @@ def path_dynamics(model: Model, path: ReferencePath) -> ca.Function:
     Returns
     -------
     casadi.Function
-        ``(zdot, A, B, C, D) = fn(z, u)``: ``zdot`` (6N,) the path-coordinate state
-        derivative, ``A = dzdot/dz`` (6N, 6N), ``B = dzdot/du`` (6N, 2N), and the Jacobians
-        ``C``, ``D`` of the outputs ``[z; named model outputs]`` with respect to ``z`` and
-        ``u``.
+        ``(zdot, A, B, C, D) = fn(z, u)``: ``zdot`` (nx,) the derivative of the state
+        :func:`path_states`, ``A = dzdot/dz`` (nx, nx), ``B = dzdot/du`` (nx, 2N), and the
+        Jacobians ``C``, ``D`` of the outputs ``[z; named model outputs]`` with respect to
+        ``z`` and ``u``.
     """
     n, kappa = model.n_mbc, path.curvature
     z, u = ca.SX.sym("z", model.nx), ca.SX.sym("u", model.nu)
@@ -68,13 +76,14 @@ def path_dynamics(model: Model, path: ReferencePath) -> ca.Function:
         parts += [*path.pose(arc[j], e_y, e_psi), vx, vy, om]
         s_dot = (vx * ca.cos(e_psi) - vy * ca.sin(e_psi)) / (1.0 - kappa * e_y)
         rates.append([s_dot, vx * ca.sin(e_psi) + vy * ca.cos(e_psi), om - kappa * s_dot])
-    x = ca.vertcat(*parts)
+    extra = z[model.n_plant :]
+    x = ca.vertcat(*parts, extra)
     xdot = model.dynamics()(x, u)
     zdot = []
     for j in range(n):
         along = rates[j][0] if j == 0 else rates[j - 1][0] - rates[j][0]
         zdot += [along, rates[j][1], rates[j][2], xdot[6 * j + 3 : 6 * j + 6]]
-    zdot = ca.vertcat(*zdot)
+    zdot = ca.vertcat(*zdot, xdot[model.n_plant :])
     y = ca.vertcat(z, *model.outputs()(x, u))
     return ca.Function("path_dynamics", [z, u], [zdot, ca.jacobian(zdot, z), ca.jacobian(zdot, u),
                                                  ca.jacobian(y, z), ca.jacobian(y, u)],
@@ -90,14 +99,14 @@ def frenet_state(model: Model, path: ReferencePath, x) -> np.ndarray:
         The model (N MBCs).
     path : ReferencePath
         Reference line or circle.
-    x : array_like, shape (6N,)
+    x : array_like, shape (nx,)
         Global state.
 
     Returns
     -------
-    numpy.ndarray, shape (6N,)
-        ``[s_1, ey_1, epsi_1, vx_1, vy_1, omega_1, ds_2, ...]`` (:func:`path_state_names`),
-        spacings on a circle within half a turn.
+    numpy.ndarray, shape (nx,)
+        ``[s_1, ey_1, epsi_1, vx_1, vy_1, omega_1, ds_2, ...]`` (:func:`path_states`; the
+        extra states of a relaxed model unchanged), spacings on a circle within half a turn.
     """
     state = np.asarray(x, dtype=float).reshape(model.nx)
     z = state.copy()
