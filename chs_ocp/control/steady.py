@@ -180,9 +180,11 @@ def steady_state(
         force inside its Coulomb cone) there is no smooth root and the residual stays large.
     u : array_like, shape (2N,)
         Constant track speeds [m/s].
-    guess : array_like, shape (6N,), optional
+    guess : array_like, shape (nx,), optional
         Starting state; its poses are kept. Default :func:`kinematic_guess`. Continuation (the
-        root of a nearby problem as the guess) makes the hard cases converge.
+        root of a nearby problem as the guess) makes the hard cases converge. A relaxed model
+        is solved on its seed formulation (:meth:`Model.seed`; the same steady states) and
+        its extra states are put at their fixed point (:meth:`Model.extend`).
     tol : float
         Stop when the max-norm of the velocity rows of ``xdot`` is below ``tol``
         [m/s^2, rad/s^2].
@@ -191,7 +193,7 @@ def steady_state(
 
     Returns
     -------
-    x : numpy.ndarray, shape (6N,)
+    x : numpy.ndarray, shape (nx,)
         The state with the steady velocities (the poses of ``guess``).
     residual : float
         Max-norm of the velocity rows of ``xdot(x, u)`` [m/s^2, rad/s^2]; the caller decides
@@ -205,6 +207,8 @@ def steady_state(
     returned with its residual.
     """
     track = np.asarray(u, dtype=float).reshape(model.nu)
+    if model.relaxed:
+        return _relaxed_steady_state(model, track, guess, tol, max_iter)
     x = kinematic_guess(model, track) if guess is None else np.array(guess, dtype=float)
     if x.shape != (model.nx,):
         raise ValueError(f"guess must have shape ({model.nx},), got {x.shape}")
@@ -214,8 +218,28 @@ def steady_state(
     return x, norm
 
 
+def _relaxed_steady_state(model: Model, u: np.ndarray, guess, tol: float,
+                          max_iter: int) -> tuple[np.ndarray, float]:
+    """:func:`steady_state` of a relaxed model: the seed's steady velocities, the slips and
+    filtered velocities at their fixed point, every bristle carrying the seed's dolly friction
+    (``z = f_D / sigma0``: zero at rest, the sliding deflection when sliding faster than the
+    seed's smoothing scale); the residual is the relaxed model's own."""
+    seed = model.seed()
+    plant = None if guess is None else np.asarray(guess, dtype=float)[: model.n_plant]
+    x_seed, _ = steady_state(seed, u, plant, tol, max_iter)
+    x = model.extend(x_seed, u)
+    outputs = seed.outputs()(x=x_seed, u=u)
+    dollies = [name for name in model.state_names[model.n_plant :] if name.startswith("z_")]
+    for name in dollies:
+        x[model.state_names.index(name)] = (float(outputs[f"f_D_{name[2:]}"])
+                                            / model.params.formulation.rail_stiffness)
+    xdot = np.asarray(model.dynamics()(x, u), dtype=float).ravel()
+    return x, float(np.max(np.abs(xdot[_velocity_indices(model.n_mbc)])))
+
+
 def jacobian_eigenvalues(model: Model, x, u) -> np.ndarray:
-    """Eigenvalues of the velocity block ``d(dv/dt)/dv`` of the Jacobian of ``f``.
+    """Eigenvalues of the velocity block ``d(dv/dt)/dv`` of the Jacobian of ``f`` (relaxed:
+    of the velocities and the extra contact states).
 
     For one MBC the pose does not enter the body accelerations, so these are the nonzero
     eigenvalues of the full ``df/dx``; the pose rows add zeros.
@@ -224,17 +248,21 @@ def jacobian_eigenvalues(model: Model, x, u) -> np.ndarray:
     ----------
     model : Model
         The model.
-    x : array_like, shape (6N,)
+    x : array_like, shape (nx,)
         State.
     u : array_like, shape (2N,)
         Track speeds [m/s].
 
     Returns
     -------
-    numpy.ndarray of complex, shape (3N,)
+    numpy.ndarray of complex, shape (3N,) (relaxed: 3N + the extra states)
         Eigenvalues [1/s].
     """
     state = np.asarray(x, dtype=float).reshape(model.nx)
+    if model.relaxed:  # the velocities and the contact states: the rows with dynamics
+        idx = np.r_[_velocity_indices(model.n_mbc), np.arange(model.n_plant, model.nx)]
+        jac = np.asarray(model.functions().dynamics.jacobian()(state, u, 0)[0], dtype=float)
+        return np.linalg.eigvals(jac[np.ix_(idx, idx)])
     idx = _velocity_indices(model.n_mbc)
     _, jac = _velocity_residual(model)(state[idx], np.delete(state, idx), u)
     return np.linalg.eigvals(np.asarray(jac, dtype=float))
