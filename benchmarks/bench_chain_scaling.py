@@ -229,11 +229,12 @@ def measure_size(
     rows: list[dict[str, Any]] = []
     b = build(n_mbc, with_exact)
     model, f = b["model"], b["f"]
-    x = curved_state(model, SPEED, HEADING_STEP)
+    plant = curved_state(model, SPEED, HEADING_STEP)
+    u = track_speeds(model, plant, SLIP)
+    x = model.extend(plant, u)  # relaxed: the extra states at their fixed point
     reason = model.check_state(x)
     if reason is not None:
         raise RuntimeError(f"N = {n_mbc}: the benchmark state is impossible: {reason}")
-    u = track_speeds(model, x, SLIP)
     xd, ud = ca.DM(x), ca.DM(u)
     fmap = f.map(batch)
     xs, us = ca.repmat(xd, 1, batch), ca.repmat(ud, 1, batch)
@@ -241,8 +242,8 @@ def measure_size(
     solves = None
     if with_exact:
         system = b["system"]
-        w, solves = enumerate_signs(system, n_mbc, x, u)
-        fns["exact"] = lambda: enumerate_signs(system, n_mbc, x, u)
+        w, solves = enumerate_signs(system, n_mbc, plant, u)
+        fns["exact"] = lambda: enumerate_signs(system, n_mbc, plant, u)
         smooth_acc = np.array(f(xd, ud)).ravel()
         exact_acc = np.concatenate([w[9 * j : 9 * j + 3] for j in range(n_mbc)])
         acc_diff = float(np.max(np.abs(

@@ -65,14 +65,17 @@ def slip_grid(model: Model, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
     Returns
     -------
-    x : (6, n), u : (2, n), slips : (n,)
+    x : (nx, n), u : (2, n), slips : (n,)
         Zero slip is left out (the relative error is undefined where the force vanishes).
+        The relaxed formulation's slip states are at their fixed point for each column's
+        track speeds (``Model.extend``): the steady slip of eq. 4.14.
     """
     slips = np.linspace(-1.0, 0.95, n)
     slips = slips[np.abs(slips) > 1e-3]
     speed = 0.5
-    x = np.tile(model.initial_state(speed=speed)[:, None], (1, slips.size))
     vt = speed / (1.0 - slips)
+    plant = model.initial_state(speed=speed)[: model.n_plant]
+    x = np.column_stack([model.extend(plant, [v, v]) for v in vt])
     return x, np.vstack([vt, vt]), slips
 
 

@@ -122,9 +122,10 @@ def test_curved_state_is_possible_and_turning(bench):
     from chs_ocp import load_model
 
     model = load_model(mod.MODEL_FILE, overrides={"n_mbc": 4})
-    x = mod.curved_state(model, 0.5, 0.05)
+    plant = mod.curved_state(model, 0.5, 0.05)  # 6N
+    x = model.extend(plant, mod.track_speeds(model, plant, mod.SLIP))
     assert model.check_state(x) is None
-    assert x[2::6] == pytest.approx([0.0, -0.05, -0.10, -0.15])
+    assert plant[2::6] == pytest.approx([0.0, -0.05, -0.10, -0.15])
     e_d = [float(v) for v in model.functions().reach(x)[1].full().ravel()]
     mid = 0.5 * (model.params.dolly.travel_min + model.params.dolly.travel_max)
     assert e_d == pytest.approx([mid] * 3)

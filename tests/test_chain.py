@@ -16,6 +16,8 @@ from chs_ocp.physics.kinematics import link_kinematics
 
 TRAIN = chs.load_model("models/chs_3mbc.toml")
 FRICTIONLESS = chs.load_model("models/frictionless_3mbc.toml")
+FORMULATIONS = ["seed", "relaxed"]
+"""Checks that the issue requires of the relaxed default run on the seed's equations too."""
 TIGHT = chs.SimOptions(reltol=1e-11, abstol=1e-11)
 
 
@@ -88,15 +90,19 @@ def invariants(model, res):
     return np.array(energy), np.array(momentum), np.array(angular)
 
 
-def test_frictionless_chain_conserves_energy_and_momenta():
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_frictionless_chain_conserves_energy_and_momenta(formulation):
     """c = phi = mu = 0: kinetic energy (incl. pigs, dollies), linear and angular momentum."""
-    x0 = FRICTIONLESS.initial_state(speed=0.5)
-    x0[3::6] += [0.01, -0.01, 0.005]  # small enough that no dolly reaches a travel limit
-    x0[4::6] += [0.005, -0.01, 0.008]
-    x0[5::6] += [0.01, -0.008, 0.005]
-    res = chs.simulate(FRICTIONLESS, x0, np.zeros(6), 30.0, dt=0.1, options=TIGHT)
+    model = chs.load_model("models/frictionless_3mbc.toml",
+                           overrides={"formulation.name": formulation})
+    plant = model.initial_state(speed=0.5)[: model.n_plant]
+    plant[3::6] += [0.01, -0.01, 0.005]  # small enough that no dolly reaches a travel limit
+    plant[4::6] += [0.005, -0.01, 0.008]
+    plant[5::6] += [0.01, -0.008, 0.005]
+    x0 = model.extend(plant, np.zeros(model.nu))
+    res = chs.simulate(model, x0, np.zeros(6), 30.0, dt=0.1, options=TIGHT)
     assert res.success, res.message
-    energy, momentum, angular = invariants(FRICTIONLESS, res)
+    energy, momentum, angular = invariants(model, res)
     assert np.ptp(energy) / energy[0] < 1e-6
     p_scale = np.linalg.norm(momentum[0])
     assert np.max(np.linalg.norm(momentum - momentum[0], axis=1)) / p_scale < 1e-6
@@ -106,15 +112,18 @@ def test_frictionless_chain_conserves_energy_and_momenta():
     assert np.ptp(res.outputs["theta_P_1"]) > 0.01
 
 
-def test_tail_dolly_on_fixed_rail_conserves_energy():
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_tail_dolly_on_fixed_rail_conserves_energy(formulation):
     """tail = true, frictionless: the fixed rail does no work, so kinetic energy is conserved
     (momentum is not: the rail pushes back), and the tail dolly stays on the rail."""
-    model = chs.load_model("models/frictionless_3mbc.toml", overrides={"tail": True})
+    model = chs.load_model("models/frictionless_3mbc.toml",
+                           overrides={"tail": True, "formulation.name": formulation})
     model = model.with_tail_rail(-5.0, 2.0, 0.3)
-    x0 = model.initial_state()
+    plant = model.initial_state()[: model.n_plant]
+    plant[3::6] += [0.02, 0.01, -0.01]
+    plant[5::6] += [0.004, -0.003, 0.002]
+    x0 = model.extend(plant, np.zeros(model.nu))
     assert model.check_state(x0) is None
-    x0[3::6] += [0.02, 0.01, -0.01]
-    x0[5::6] += [0.004, -0.003, 0.002]
     res = chs.simulate(model, x0, np.zeros(6), 20.0, dt=0.1, options=TIGHT)
     assert res.success, res.message
     energy, momentum, _ = invariants(model, res)
@@ -125,17 +134,19 @@ def test_tail_dolly_on_fixed_rail_conserves_energy():
     assert set(model.output_names) >= {"theta_P_3", "e_D_4", "N_4", "F_DP_x_3"}
 
 
-def test_loop_closure_along_trajectory():
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_loop_closure_along_trajectory(formulation):
     """Pin - L u_P == dolly on the MBC axis, at every sample of a turning manoeuvre."""
-    x0 = TRAIN.initial_state(speed=0.5)
-    res = chs.simulate(TRAIN, x0, lambda t, x: [0.6, 0.45, 0.5, 0.5, 0.5, 0.5] if t < 8
+    model = chs.load_model("models/chs_3mbc.toml", overrides={"formulation.name": formulation})
+    x0 = model.initial_state(speed=0.5)
+    res = chs.simulate(model, x0, lambda t, x: [0.6, 0.45, 0.5, 0.5, 0.5, 0.5] if t < 8
                        else [0.5] * 6, 16.0)
     assert res.success, res.message
-    L = TRAIN.params.pig.length
+    L = model.params.pig.length
     for n in range(len(res.t)):
         x = res.x[n]
-        for j in range(TRAIN.n_mbc - 1):
-            er = TRAIN.params.mbcs[j].rear_pin_offset
+        for j in range(model.n_mbc - 1):
+            er = model.params.mbcs[j].rear_pin_offset
             pin = x[6 * j : 6 * j + 2] - er * unit(x[6 * j + 2])
             dolly = (x[6 * j + 6 : 6 * j + 8]
                      + res.outputs[f"e_D_{j + 2}"][n] * unit(x[6 * j + 8]))
@@ -180,10 +191,11 @@ def test_kinematics_match_hand_derived_accelerations():
 
 @pytest.mark.parametrize("seed", range(4))
 def test_smoothed_converges_to_exact_oracle(seed):
-    """Smoothed accelerations -> the sign-enumerating oracle as both smoothing scales -> 0."""
+    """The seed's smoothed accelerations -> its sign-enumerating oracle as both smoothing
+    scales -> 0 (the seed's equations: the relaxed formulation has no sign problem)."""
     rng = np.random.default_rng(seed)
     exact = TRAIN.exact()
-    x = curved_state(TRAIN, rng)
+    x = curved_state(TRAIN.seed(), rng)
     u = x[3::6].repeat(2) + rng.normal(0.0, 0.05, 6)
     w, solves = exact_accelerations(exact.functions().system, x, u)
     normal_forces = w[[7, 16]]
@@ -194,7 +206,7 @@ def test_smoothed_converges_to_exact_oracle(seed):
     for eps_v, eps_f in ((1e-2, 100.0), (1e-3, 10.0), (1e-4, 1.0), (1e-5, 0.1)):
         model = chs.load_model("models/chs_3mbc.toml", overrides={
             "smoothing.velocity": eps_v, "smoothing.force": eps_f,
-            "smoothing.dolly_velocity": 0.1 * eps_v})
+            "smoothing.dolly_velocity": 0.1 * eps_v, "formulation.name": "seed"})
         xdot = np.array(model.dynamics()(x, u)).ravel()
         acc = np.concatenate([xdot[6 * j + 3 : 6 * j + 6] for j in range(3)])
         errors.append(np.max(np.abs(acc - ref)) / np.max(np.abs(ref)))
@@ -202,15 +214,21 @@ def test_smoothed_converges_to_exact_oracle(seed):
     assert errors[-1] < errors[0]
 
 
-def test_single_mbc_chain_is_the_one_mbc_model():
-    """N = 1 of the chain builder is the one-MBC model: no pins, no dolly, same accelerations."""
-    single = chs.load_model("models/chs_3mbc.toml", overrides={"n_mbc": 1})
-    alone = chs.load_model("models/mbc_coal_dust.toml")
-    assert single.params.mbcs[0] == alone.params.mbcs[0]
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_single_mbc_chain_is_the_one_mbc_model(formulation):
+    """N = 1 of the chain builder is the one-MBC model (4.24-4.29): no pins, no dolly, same
+    accelerations (relaxed: and the same rates of the slip and filter states)."""
+    single = chs.load_model("models/chs_3mbc.toml",
+                            overrides={"n_mbc": 1, "formulation.name": formulation})
+    alone = chs.load_model("models/mbc_coal_dust.toml",
+                           overrides={"formulation.name": formulation})
+    assert single.params.mbcs[0] == alone.params.mbcs[0] and single.nx == alone.nx
     rng = np.random.default_rng(2)
     for _ in range(10):
-        x = np.r_[rng.normal(size=3), rng.uniform(0, 1), rng.normal(0, 0.05, 2)]
+        plant = np.r_[rng.normal(size=3), rng.uniform(0, 1), rng.normal(0, 0.05, 2)]
         u = rng.uniform(-1, 1, 2)
+        x = alone.extend(plant, u)
+        x[6:] += rng.normal(0.0, 0.05, alone.nx - 6)  # relaxed: off the fixed point
         np.testing.assert_allclose(np.array(single.dynamics()(x, u)),
                                    np.array(alone.dynamics()(x, u)), rtol=1e-12)
     assert set(single.output_names) >= {"F_R_1", "M_r_1", "slip_L_1", "dolly_residual"}

@@ -5,7 +5,9 @@ Lagrange multipliers, the seed's sign enumeration for ``|N|``, and adaptive quad
 track-terrain integrals (eqs. 4.2-4.21) with the pig and dolly loads. It is first checked on its
 own (conservation without friction, a sliding-dolly train solved by hand, the statics of the
 pressure), then the model is compared with it at many states for N = 2, 3, 4 and a tail train:
-the exact oracle to 1e-8, the smoothed model against the reference with the same smoothing.
+the exact oracle to 1e-8, the smoothed model against the reference with the same smoothing -
+the seed's equations, and the relaxed formulation with its extra states at the steady sliding
+contact (which must give the seed's forces).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ FRICTIONLESS_FILE = "models/frictionless_3mbc.toml"
 RAIL = (-4.0, 1.5, 0.2)
 EXACT_RTOL = 1e-8
 """The issue's bound: quadrature at 1e-13 and two dense solves are far more accurate."""
+FORMULATIONS = ["seed", "relaxed"]
 
 
 def model_for(file: str, n: int, tail: bool = False, **overrides) -> chs.Model:
@@ -81,7 +84,7 @@ def chain_state(model, rng, kind: str) -> np.ndarray:
             vx, vy, om = rng.uniform(0.2, 0.9), rng.normal(0.0, 0.03), rng.normal(0.0, 0.05)
         x += [centre[0], centre[1], heading, vx, vy, om]
     x = np.array(x)
-    assert model.check_state(x) is None
+    assert model.check_state(model.extend(x, np.zeros(model.nu))) is None
     return x
 
 
@@ -179,7 +182,7 @@ def test_reference_sliding_dolly_train_solved_by_hand():
     model = model_for(MODEL_FILE, 2)
     p = model.params
     ref = ReferenceChain(p)
-    x = model.initial_state(speed=0.5)
+    x = model.initial_state(speed=0.5)[: model.n_plant]
     x[3] = 0.6  # MBC 1 at 0.6 m/s, MBC 2 at 0.5 m/s: v_D = +0.1 m/s
     u = np.array([0.63, 0.63, 0.52, 0.52])
     solutions = ref.solve(x, u)  # N = 0: both signs of N are consistent, and equal
@@ -238,12 +241,12 @@ def states_of(model, seed: int):
 
 @pytest.mark.parametrize(("n", "tail"), CASES, ids=CASE_IDS)
 def test_exact_oracle_matches_the_reference(n, tail):
-    """Exact model (sign enumeration of chs_ocp.physics.chain) = reference to 1e-8 relative:
+    """The seed's exact model (sign enumeration of chs_ocp.physics.chain) = reference to 1e-8:
     MBC accelerations (4.30-4.32, 4.39-4.41), pin forces, dolly normal forces and torques
     (4.33-4.38), and the consistent sign pattern; the exact outputs' track forces
     (4.12-4.21) and dolly friction too. The states cover dollies sliding both ways, the
     end zones, and a train in a turn; the reference finds exactly one consistent pattern."""
-    model = model_for(MODEL_FILE, n, tail)
+    model = model_for(MODEL_FILE, n, tail).seed()
     ref = ReferenceChain(model.params, tail_rail=RAIL)
     exact_outputs = model.exact().outputs()
     slide = []
@@ -263,9 +266,25 @@ def test_exact_oracle_matches_the_reference(n, tail):
     assert min(slide) < -1e-3 and max(slide) > 1e-3  # dollies slide forwards and backwards
 
 
+def sliding_state(model, x, u, sol) -> np.ndarray:
+    """The model's state at plant state ``x`` in the steady sliding contact of ``sol``.
+
+    Seed: ``x``. Relaxed: the slips and filtered velocities at their fixed point (4.14 slip,
+    ``vyf = v_y``, ``wf = omega``) and every bristle deflected to carry the reference's dolly
+    friction, ``z = f_D / sigma0`` (at ``|z| = z_ss`` the bristle force is ``sigma0 z``).
+    """
+    full = model.extend(x, u)
+    if model.relaxed:
+        dollies = range(2, model.n_mbc + 1 + int(model.params.tail))
+        sigma0 = model.params.formulation.rail_stiffness
+        full[model.nx - len(dollies):] = [sol.forces[f"f_D_{k}"] / sigma0 for k in dollies]
+    return full
+
+
+@pytest.mark.parametrize("formulation", FORMULATIONS)
 @pytest.mark.parametrize(("n", "tail"), CASES, ids=CASE_IDS)
-def test_smoothed_model_matches_the_smoothed_reference(n, tail):
-    """Default model (erf smoothing at the model file's scales, |N| by 3 Newton steps) =
+def test_smoothed_model_matches_the_smoothed_reference(n, tail, formulation):
+    """Smoothed model (erf smoothing at the model file's scales, |N| by 3 Newton steps) =
     the reference with the same smoothing (quadrature, |N| to convergence).
 
     Tolerance 1e-6 relative: the only approximation on the model's side is the truncated
@@ -273,20 +292,25 @@ def test_smoothed_model_matches_the_smoothed_reference(n, tail):
     the normal forces (measured: up to 1.5e-6); Newton converges quadratically, so the error
     left after that step is smaller still. The smoothing itself is not negligible at these
     states (the exact reference differs by far more than the tolerance), so the comparison
-    does check the smoothed equations."""
-    model = model_for(MODEL_FILE, n, tail)
+    does check the smoothed equations. The relaxed formulation at the steady sliding contact
+    (:func:`sliding_state`) has the seed's track forces (4.12-4.21), and its bristles carry
+    the Coulomb force on the right-hand side of the chain equations; steady sliding gives
+    the exact Coulomb sign (no ``eps_d``: a dolly of these states slides at 4.5e-5 m/s,
+    where the seed's smoothed sign is 0.4)."""
+    model = model_for(MODEL_FILE, n, tail, **{"formulation.name": formulation})
     s = model.params.smoothing
-    ref = ReferenceChain(model.params, Smoothing(s.velocity, s.force, s.dolly_velocity),
-                         tail_rail=RAIL)
+    eps_d = 0.0 if model.relaxed else s.dolly_velocity
+    ref = ReferenceChain(model.params, Smoothing(s.velocity, s.force, eps_d), tail_rail=RAIL)
     exact_ref = ReferenceChain(model.params, tail_rail=RAIL)
     outputs, dynamics = model.outputs(), model.dynamics()
     effect = 0.0
     for kind, x, u in states_of(model, 200 + n + 10 * tail):
         (sol,) = ref.solve(x, u)
-        out = outputs(x=x, u=u)
-        xdot = np.array(dynamics(x, u)).ravel()
+        state = sliding_state(model, x, u, sol)
+        out = outputs(x=state, u=u)
+        xdot = np.array(dynamics(state, u)).ravel()
         nudot = np.array([xdot[6 * j + 3 : 6 * j + 6] for j in range(n)])
-        context = f"N={n} tail={tail} {kind}"
+        context = f"N={n} tail={tail} {formulation} {kind}"
         body_nudot_close(nudot, sol.nudot, 1e-6, context)
         named = {k: float(out[k]) for k in sol.forces if k in out}
         assert_close_groups(named, {k: sol.forces[k] for k in named}, 1e-6, context)

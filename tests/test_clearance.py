@@ -75,7 +75,7 @@ def test_penetration_depth_is_the_shortest_separating_translation(one):
 def _footprints(model, x):
     """Shapely polygons of the MBCs and pigs (independent of chs_ocp.mine.clearance)."""
     p = model.params
-    poses = x.reshape(-1, 6)[:, :3]
+    poses = x[: model.n_plant].reshape(-1, 6)[:, :3]
     shapes = [rotate(box(px - m.body_length / 2, py - m.body_width / 2, px + m.body_length / 2,
                          py + m.body_width / 2), th, origin=(px, py), use_radians=True)
               for (px, py, th), m in zip(poses, p.mbcs, strict=True)]
@@ -92,13 +92,15 @@ def _footprints(model, x):
 
 
 def _states(model, path, count=12, seed=0):
+    """Full states (nx) along the path, the poses perturbed."""
     rng = np.random.default_rng(seed)
     states = []
     for s in np.linspace(8.0, path.length, count):
-        x = place_train(model, path, s).reshape(-1, 6)
-        x[:, :2] += rng.normal(scale=0.5, size=(len(x), 2))
-        x[:, 2] += rng.normal(scale=0.05, size=len(x))
-        states.append(x.ravel())
+        x = place_train(model, path, s)
+        poses = x[: model.n_plant].reshape(-1, 6)  # a view: the extra states stay
+        poses[:, :2] += rng.normal(scale=0.5, size=(len(poses), 2))
+        poses[:, 2] += rng.normal(scale=0.05, size=len(poses))
+        states.append(x)
     return np.array(states)
 
 

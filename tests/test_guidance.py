@@ -25,6 +25,7 @@ from chs_ocp.control.trim import ReferencePath
 from chs_ocp.mine.path import Path as MinePath
 from chs_ocp.mine.path import Straight
 from chs_ocp.physics.model import load_model
+from chs_ocp.physics.relaxed import relaxation_length
 from chs_ocp.sim.simulate import simulate
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -133,59 +134,93 @@ def test_followers_speed_up_for_a_pushed_dolly():
     np.testing.assert_allclose(u[:, 1], expected, rtol=1e-9)  # on the line: no turn
 
 
+def pursuit_on_a_straight(model, speed, v, chi, lookahead) -> np.ndarray:
+    """System matrix of pure pursuit on a straight, linearized: state ``[e_y, e_psi]``, and
+    for the relaxed formulation the lag state ``w`` of the yaw rate.
+
+    Quasi-static yaw (the seed's slip): ``e_y' = v e_psi``, ``e_psi' = omega = g (e_y / L +
+    e_psi)`` with ``g = -2 V / (chi L)`` (``omega = V kappa / chi``, ``kappa = -2 (e_y / L +
+    e_psi) / L``). The relaxed slip builds over the relaxation length: with the yaw moment
+    in balance with the viscous turning resistance near straight, the differential slip
+    obeys ``sigma_r ds' = dV_t - B omega - D ds`` (``D = sqrt(V_t^2 + eps_v^2)``) and the yaw
+    rate follows the traction at ``s + T_d s'`` (``T_d`` the slip damping time),
+    ``omega = (G / B) (ds + T_d ds')``, where ``G = D / (chi - 1)`` gives the steady gain
+    ``1 / chi``. Hence ``omega = g (...) (1 + T_d p) / (1 + tau p)``, ``tau = (sigma_r + G
+    T_d) / (G + D)`` (1.24 s here), realized as ``tau w' = g (...) - w``, ``omega = w +
+    (T_d / tau) (g (...) - w)``.
+    """
+    g = -2.0 * speed / (chi * lookahead)
+    if not model.relaxed:
+        return np.array([[0.0, v], [g / lookahead, g]])
+    formulation = model.params.formulation
+    d = math.hypot(speed, model.params.smoothing.velocity)
+    gain, damping = d / (chi - 1.0), formulation.slip_damping_time
+    tau = (relaxation_length(formulation, model.params.mbcs[0]) + gain * damping) / (gain + d)
+    r = damping / tau
+    return np.array([[0.0, v, 0.0], [r * g / lookahead, r * g, 1.0 - r],
+                     [g / (lookahead * tau), g / tau, -1.0 / tau]])
+
+
+@pytest.mark.parametrize("formulation", ["seed", "relaxed"])
 @pytest.mark.parametrize(("lookahead", "offset"), [(4.0, 0.1), (6.0, 0.3)])
-def test_straight_path_offset_decays_as_the_linear_theory(lookahead, offset):
+def test_straight_path_offset_decays_as_the_linear_theory(lookahead, offset, formulation):
     """One MBC starts ``e0`` left of a straight, on its heading. Linearized, pure pursuit
     gives ``e_y' = v e_psi``, ``e_psi' = omega = V kappa / chi``, ``kappa = -2 (e_y / L +
-    e_psi) / L``: a damped second order with poles at ``-0.093 +- 0.121i`` 1/s (L = 4 m).
+    e_psi) / L``: a damped second order with poles at ``-0.093 +- 0.121i`` 1/s (L = 4 m);
+    the relaxed formulation adds the lag of its slip (:func:`pursuit_on_a_straight`).
     The skid factor ``chi`` (kinematic over actual yaw rate, 1.34 near straight: the smoothed
     turning resistance is viscous there) and the body speed ``v`` are taken from the model's
     steady turn at a small curvature (``steady_state``), not from the simulation.
 
-    Tolerance 1 % of e0 on the whole 60 s response (measured 0.2 % / 0.1 %): the linear
+    Tolerance 1 % of e0 on the whole 60 s response (measured 0.2 % / 0.1 %, relaxed 0.2 % /
+    0.06 %; without the slip lag the relaxed response is 4 % / 2.5 % off): the linear
     theory drops terms of order ``(e0 / L)^2`` (0.3 %), the change of ``chi`` with the
     curvature (0.1 % up to 0.04 1/m) and the yaw and lateral lags of the body.
     """
+    model = load_model(MODELS / "mbc_coal_dust.toml", overrides={"formulation.name": formulation})
     speed = 0.5
     kappa = 0.01
-    steady, _ = steady_state(ONE, [speed * (1 + kappa * TREAD / 2),
-                                   speed * (1 - kappa * TREAD / 2)])
+    steady, _ = steady_state(model.seed(), [speed * (1 + kappa * TREAD / 2),  # = relaxed
+                                            speed * (1 - kappa * TREAD / 2)])
     chi, v = speed * kappa / steady[5], steady[3]
-    x0 = ONE.initial_state(0.0, offset, 0.0, speed=v)
-    controller = PurePursuit(ONE, LINE, PursuitOptions(speed=speed, lookahead=lookahead))
-    res = simulate(ONE, x0, controller, 60.0, dt=0.05)
+    x0 = model.initial_state(0.0, offset, 0.0, speed=v)
+    controller = PurePursuit(model, LINE, PursuitOptions(speed=speed, lookahead=lookahead))
+    res = simulate(model, x0, controller, 60.0, dt=0.05)
     assert res.success, res.message
-    lateral = track(ONE, LINE, res.x).lateral[:, 0]
-    a = np.array([[0.0, v], [-2.0 * speed / (chi * lookahead**2),
-                             -2.0 * speed / (chi * lookahead)]])
-    linear = np.array([(expm(a * t) @ [offset, 0.0])[0] for t in res.t])
+    lateral = track(model, LINE, res.x).lateral[:, 0]
+    a = pursuit_on_a_straight(model, speed, v, chi, lookahead)
+    start = np.zeros(len(a))
+    start[0] = offset
+    linear = np.array([(expm(a * t) @ start)[0] for t in res.t])
     assert np.max(np.abs(lateral - linear)) < 0.01 * offset
     assert abs(lateral[-1]) < 0.02 * offset  # and it has converged: e^(-60 sigma) < 2 %
 
 
 @pytest.mark.parametrize("radius", [10.0, -20.0])
 def test_circle_closed_loop_steady_turn(radius):
-    """One MBC on a circle, 60 s: it settles into a steady turn concentric with the path. The
+    """One MBC on a circle, 80 s: it settles into a steady turn concentric with the path. The
     radius it runs on, ``R - e_y``, is the radius ``V / omega`` of the model's own steady
     turn at the final track speeds (``steady_state``, an independent computation). A skid-
     steered MBC turns less than its tracks' kinematic curvature (``chi > 1``), so the
     follower settles outside the circle (``e_y`` towards the outside) and commands more than
     the circle's curvature; it is the pure-pursuit curvature of its steady pose.
 
-    Tolerance on the radius 5 mm: after 60 s the offset still drifts by 1 mm in 20 s, and
-    the two radii differ by 0.6 mm (R = 10 m) and 2.5 mm (R = 20 m, slower to settle).
+    Tolerance on the radius 1 mm: the two radii differ by 0.05 mm (R = 10 m) and 0.4 mm
+    (R = 20 m, slower to settle; seed's formulation 0.04 and 0.3 mm). At 60 s the R = 20 m
+    turn is still settling: 2.5 mm, and 5.6 mm on the relaxed formulation, whose slip lags.
     """
     circle = ReferencePath(curvature=1.0 / radius)
     controller = PurePursuit(ONE, circle, PursuitOptions(speed=0.5, lookahead=4.0))
     x0 = ONE.initial_state(0.0, 0.0, 0.0, speed=0.5)
-    res = simulate(ONE, x0, controller, 60.0, dt=0.05)
+    res = simulate(ONE, x0, controller, 80.0, dt=0.05)
     assert res.success, res.message
     errors = track(ONE, circle, res.x)
     lateral = float(errors.lateral[-1, 0])
     u = res.u[-2]  # the last applied command (the final row repeats it)
-    steady, residual = steady_state(ONE, u, guess=res.x[-1])
+    # the seed's steady turn: the relaxed one's (its fixed points are the seed's)
+    steady, residual = steady_state(ONE.seed(), u, guess=res.x[-1, : ONE.n_plant])
     assert residual < 1e-8
     turn_radius = math.hypot(steady[3], steady[4]) / steady[5]
-    assert turn_radius == pytest.approx(radius - lateral, abs=5e-3)
+    assert turn_radius == pytest.approx(radius - lateral, abs=1e-3)
     assert lateral * np.sign(radius) < 0.0  # outside the circle
     assert commanded_curvature(u) * radius > 1.0  # more than the circle's curvature

@@ -37,18 +37,24 @@ def seed_accelerations(model, x, u):
     return np.array([c * ax + s * ay + om * vy, -s * ax + c * ay - om * vx, alpha])  # 4.29
 
 
+@pytest.mark.parametrize("formulation", ["seed", "relaxed"])
 @pytest.mark.parametrize("offsets", [(0.0, 0.0), (0.15, 0.0), (-0.1, 0.06)])
-def test_body_frame_equations_match_seed(offsets):
-    """The body-frame mass-matrix form equals eqs. 4.24-4.29 written in the global frame."""
+def test_body_frame_equations_match_seed(offsets, formulation):
+    """The body-frame mass-matrix form equals eqs. 4.24-4.29 written in the global frame, with
+    the model's own ground forces: the seed's, and the relaxed formulation's at slip and
+    filter states away from their fixed points."""
     model = chs.load_model("models/mbc_coal_dust.toml", overrides={
-        "mbc.cg_offset_x": offsets[0], "mbc.cg_offset_y": offsets[1]})
+        "mbc.cg_offset_x": offsets[0], "mbc.cg_offset_y": offsets[1],
+        "formulation.name": formulation})
     rng = np.random.default_rng(5)
     f = model.dynamics()
     for _ in range(20):
-        x = np.array([rng.normal(), rng.normal(), rng.uniform(-3, 3), rng.uniform(-0.5, 1.5),
-                      rng.normal(0, 0.05), rng.normal(0, 0.2)])
+        plant = np.array([rng.normal(), rng.normal(), rng.uniform(-3, 3),
+                          rng.uniform(-0.5, 1.5), rng.normal(0, 0.05), rng.normal(0, 0.2)])
         u = rng.uniform(-1.5, 1.5, 2)
-        xdot = np.array(f(x, u)).ravel()
+        x = model.extend(plant, u)
+        x[6:] += rng.normal(0.0, 0.05, model.nx - 6)  # relaxed: off the fixed point
+        xdot = np.array(f(x, u)).ravel()[:6]
         c, s = math.cos(x[2]), math.sin(x[2])
         assert xdot[:3] == pytest.approx([c * x[3] - s * x[4], s * x[3] + c * x[4], x[5]])
         np.testing.assert_allclose(xdot[3:], seed_accelerations(model, x, u), rtol=1e-9,
@@ -108,12 +114,19 @@ def test_pivot_turn_about_centre():
 
 
 def test_mirror_symmetry():
-    """Swapping the tracks mirrors the motion: Y, theta, vy, omega change sign."""
+    """Swapping the tracks mirrors the motion: Y, theta, vy, omega change sign (relaxed: the
+    two tracks' slips swap, the filtered vy and omega change sign)."""
     x0 = MODEL.initial_state()
     left = chs.simulate(MODEL, x0, [0.7, 0.4], 20.0)
     right = chs.simulate(MODEL, x0, [0.4, 0.7], 20.0)
-    mirror = np.array([1, -1, -1, 1, -1, -1])
-    np.testing.assert_allclose(right.x, left.x * mirror, atol=1e-7)
+    mirror = {"X_1": ("X_1", 1), "Y_1": ("Y_1", -1), "theta_1": ("theta_1", -1),
+              "vx_1": ("vx_1", 1), "vy_1": ("vy_1", -1), "omega_1": ("omega_1", -1),
+              "s_R_1": ("s_L_1", 1), "s_L_1": ("s_R_1", 1), "vyf_1": ("vyf_1", -1),
+              "wf_1": ("wf_1", -1)}
+    names = MODEL.state_names
+    source = [names.index(mirror[name][0]) for name in names]
+    sign = np.array([mirror[name][1] for name in names])
+    np.testing.assert_allclose(right.x, left.x[:, source] * sign, atol=1e-7)
     assert left.state("omega_1")[-1] > 0.0  # faster right track turns left (counter-clockwise)
 
 

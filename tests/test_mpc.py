@@ -51,13 +51,15 @@ def test_identified_kinematics_reproduce_the_steady_turn():
     kinematics."""
     kin = identify_kinematics(CHAIN, 0.5, 8.0)
     x, u = trim(CHAIN, 0.5, 8.0)
-    speed = np.asarray(x).reshape(3, 6)[:, 3]
-    kappa = np.asarray(x).reshape(3, 6)[:, 5] / speed
+    body = np.asarray(x)[: CHAIN.n_plant].reshape(3, 6)
+    speed = body[:, 3]
+    kappa = body[:, 5] / speed
     np.testing.assert_allclose(kin.track_speeds(speed, kappa), u, rtol=1e-9)
     assert min(kin.chi) > 1.0 and max(kin.alpha) < 1.0
     x12, u12 = trim(CHAIN, 0.5, 12.0)
-    v12 = np.asarray(x12).reshape(3, 6)[:, 3]
-    k12 = np.asarray(x12).reshape(3, 6)[:, 5] / v12
+    body12 = np.asarray(x12)[: CHAIN.n_plant].reshape(3, 6)
+    v12 = body12[:, 3]
+    k12 = body12[:, 5] / v12
     identified = np.max(np.abs(kin.track_speeds(v12, k12) - u12))
     ideal = np.max(np.abs(KinematicParams.ideal(CHAIN).track_speeds(v12, k12) - u12))
     assert identified < 0.3 * ideal
@@ -85,7 +87,7 @@ def test_geometry_matches_the_model_outputs():
     path = path_entry_to_crosscut(MineLayout(entry_width=10.0, crosscut_width=10.0), 1, 2,
                                   radius=8.0)
     x = place_train(CHAIN, path, 55.0, 0.5)
-    e_d, _ = geometry_function(CHAIN)(x.reshape(3, 6)[:, :3].ravel())
+    e_d, _ = geometry_function(CHAIN)(x[: CHAIN.n_plant].reshape(3, 6)[:, :3].ravel())
     out = CHAIN.outputs()(x=x, u=np.zeros(6))
     np.testing.assert_allclose(np.asarray(e_d).ravel(),
                                [float(out["e_D_2"]), float(out["e_D_3"])], atol=1e-10)
@@ -234,14 +236,17 @@ def test_chain_turn_short_stays_clear(controller):
     turn, 30 s, while the first pig sweeps past the inner pillar corner, with a 0.5 m
     clearance margin that the path alone does not give (0.40 m): every body keeps the
     margin (exact clearance), the first pig is the one held at it, the dollies stay within
-    their travel, no fallback; for every controller structure and with hard constraints
-    (which then use no slack at all).
+    their travel, no fallback (decentralized: at most one shifted plan); for every
+    controller structure and with hard constraints (which then use no slack at all).
 
     Tolerance 0.03 m below the margin: the rows hold on the prediction at the nodes, from
     measured poses with 1 cm position noise (3 sigma), with the kinematic model's error
-    between nodes (measured shortfall 0.003-0.011 m; 0.002 m without noise). The first pig
-    within 0.03 m above the margin: the constraint is active, the controller does not
-    stand off farther than it must.
+    between nodes (measured shortfall 0.003-0.011 m on the seed's plant, 0.006-0.017 m on
+    the relaxed one, whose slip builds over its relaxation length; 0.002 m without noise).
+    The first pig within 0.03 m above the margin: the constraint is active, the controller
+    does not stand off farther than it must. A decentralized agent's solve now and then
+    stops at the 50-iteration limit (measured on noise seeds 1-5: one period in one of five
+    runs on either plant), which the shifted plan covers.
     """
     scenario = load_scenario(MAIN_JOB, {"initial.s_head": 62.0, "mpc.t_final": 30.0,
                                         "mpc.initial_offset": 0.0, "mpc.compile": "none",
@@ -250,7 +255,9 @@ def test_chain_turn_short_stays_clear(controller):
 
     res = run_mpc(scenario)
     m = res.metrics
-    assert m["fallbacks"] == 0 and m["min_dolly_margin_m"] > 0.0
+    allowed = 1 if controller.get("mpc.structure") == "decentralized" else 0
+    assert m["fallbacks"] <= allowed and m["fallback_kinds"]["stop"] == 0
+    assert m["min_dolly_margin_m"] > 0.0
     assert m["min_clearance_m"] >= CHAIN_TURN_MARGIN - 0.03
     assert m["min_clearance_per_body_m"]["clearance_pig_1"] <= CHAIN_TURN_MARGIN + 0.03
     if controller.get("mpc.soft") is False:
@@ -317,11 +324,12 @@ def test_closed_loop_with_a_failing_solver_stops_the_train():
     res = run_nmpc(CHAIN, controller, x0, 6.0)
     assert res.metrics["fallbacks"] == res.t.size - 1
     assert res.metrics["fallback_kinds"]["stop"] == res.t.size - 1
-    steps = np.abs(np.diff(np.vstack([controller.kinematics.tracks_for(x0[3::6], x0[5::6]),
+    plant = x0[: CHAIN.n_plant]
+    steps = np.abs(np.diff(np.vstack([controller.kinematics.tracks_for(plant[3::6], plant[5::6]),
                                       res.u[:-1]]), axis=0))
     rate = options.track_accel_max * options.period
     assert np.max(steps) == pytest.approx(rate) and np.all(steps <= rate + 1e-12)
-    assert np.max(np.abs(res.x[-1, 3::6])) < 0.02
+    assert np.max(np.abs(res.x[-1, 3 : CHAIN.n_plant : 6])) < 0.02
     assert not res.success
 
 

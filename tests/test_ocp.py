@@ -101,8 +101,12 @@ STRAIGHT_DISTANCE = 20.0  # [m], as problems/straight_run.toml
 @pytest.fixture(scope="module")
 def straight_runs():
     """The straight run solved on 44 (as problems/straight_run.toml) and 88 intervals, the
-    finer grid warm-started from the coarser solution: ``{intervals: result}``."""
-    problem = straight_run_problem(MBC, STRAIGHT_DISTANCE, LIMITS)
+    finer grid warm-started from the coarser solution: ``{intervals: result}``.
+
+    The seed's formulation: the known answer (:func:`straight_run_minimum_time`) takes the
+    slip quasi-steady (eq. 4.14); the relaxed slip builds over its relaxation length, and its
+    MBC still creeps at 5 mm/s when the tracks have stopped."""
+    problem = straight_run_problem(MBC.seed(), STRAIGHT_DISTANCE, LIMITS)
     out, guess = {}, None
     for intervals in (44, 88):
         out[intervals] = solve(problem, DirectCollocation(intervals=intervals), guess=guess)
@@ -227,13 +231,14 @@ def test_cli_optimize_writes_results_and_reports_infeasibility(tmp_path, capsys,
     """`chs-ocp optimize`: exit 0 with the result files; an infeasible turn exits 1 with the
     violated constraint named, not a traceback. `problems/straight_run.toml` states the
     straight run of :func:`test_straight_run_matches_the_minimum_time_with_slip` on 44
-    intervals: the same optimum."""
+    intervals (with the seed's formulation, as there): the same optimum."""
     import json
 
     from chs_ocp.cli import main
 
     out = tmp_path / "straight"
-    assert main(["optimize", "problems/straight_run.toml", "--out", str(out), "--quiet"]) == 0
+    assert main(["optimize", "problems/straight_run.toml", "--out", str(out), "--quiet",
+                 "--set", "model.formulation.name=seed"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] and summary["kind"] == "ocp"
     # the same NLP from the same start, solved by IPOPT to 1e-6: equal far below 1e-6 s
@@ -289,7 +294,7 @@ def test_every_transcription_solves_the_double_integrator(method):
 
 def test_optimizer_overrides_accept_nested_tables():
     """``[ocp.optimizer_overrides]`` takes quoted dotted keys and nested tables alike (as
-    ``[model_overrides]``): both give the optimizer the same model."""
+    ``[model_overrides]``): both give the optimizer the same model, not the scenario's."""
     from pathlib import Path
 
     from chs_ocp.runs.ocp import ocp_spec, optimizer_model
@@ -297,8 +302,12 @@ def test_optimizer_overrides_accept_nested_tables():
 
     path = Path(__file__).resolve().parents[1] / "problems" / "crosscut_turn_min_time.toml"
     quoted = load_scenario(path)
-    nested = load_scenario(path, {"ocp.optimizer_overrides":
-                                  {"smoothing": {"dolly_velocity": 0.1}}})
+    dotted = ocp_spec(quoted).optimizer_overrides  # the file's quoted dotted keys
+    assert dotted
+    tables: dict = {}
+    for key, value in dotted.items():
+        table, field = key.split(".")
+        tables.setdefault(table, {})[field] = value
+    nested = load_scenario(path, {"ocp.optimizer_overrides": tables})
     models = [optimizer_model(s, ocp_spec(s)) for s in (quoted, nested)]
-    assert models[0].params == models[1].params
-    assert models[1].params.smoothing.dolly_velocity == 0.1
+    assert models[0].params == models[1].params != quoted.load_model().params

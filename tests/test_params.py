@@ -259,8 +259,9 @@ def test_frozen() -> None:
 
 @pytest.mark.parametrize("changes", [
     {"terrain.cohesion": 0}, {"terrain.friction_angle_deg": 0}, {"terrain.mu_x": 0},
-    {"terrain.mu_y": 0}, {"dolly.friction": 0}, {"dolly.end_zone_friction": 0,
-                                                  "dolly.friction": 0},
+    {"terrain.mu_y": 0}, {"dolly.end_zone_friction": 0, "dolly.friction": 0},
+    {"dolly.friction": 0, "formulation.name": "seed"},  # relaxed: the bristle needs friction
+    # > 0 where end_zone_friction > 0 (tests/test_relaxed.py)
     {"mbc.cg_offset_x": 0, "mbc.cg_offset_y": 0}, {"mbc.cg_offset_x": -0.2,
                                                     "mbc.cg_offset_y": -0.1},
     {"terrain.friction_angle_deg": 89.9}, {"mbc.track_length": 7.6},

@@ -141,7 +141,7 @@ def test_place_train_on_a_turn():
     for s_head in (5.0, 55.0, path.length):
         x0 = place_train(model, path, s_head, speed=0.4)
         assert model.check_state(x0) is None
-        poses = x0.reshape(-1, 6)
+        poses = x0[: model.n_plant].reshape(-1, 6)
         proj = path.project(poses[:, 0], poses[:, 1], poses[:, 2])
         assert np.max(np.abs(proj.lateral)) < 1e-9
         assert np.max(np.abs(proj.heading_err)) < 1e-9

@@ -87,9 +87,10 @@ def synthetic(path, model, lateral, heading_err, s_start=10.0, u=None, outputs=N
     t = np.arange(0.0, T_END + 0.5 * DT, DT)
     n = model.n_mbc
     s = s_start + SPEED * t[:, None] - 20.0 * np.arange(n)[None, :]
-    x = np.zeros((t.size, 6 * n))
-    x[:, 0::6], x[:, 1::6], x[:, 2::6] = place(path, s, lateral(t), heading_err(t))
-    x[:, 3::6] = SPEED
+    x = np.zeros((t.size, model.nx))  # relaxed: extra states 0 (the metrics do not use them)
+    plant = x[:, : model.n_plant]
+    plant[:, 0::6], plant[:, 1::6], plant[:, 2::6] = place(path, s, lateral(t), heading_err(t))
+    plant[:, 3::6] = SPEED
     u = np.full((t.size, model.nu), SPEED) if u is None else u
     return Result(t, x, u, model.state_names, model.input_names, outputs=outputs or {})
 

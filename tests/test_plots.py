@@ -60,7 +60,7 @@ def test_background_polygons_and_callable(run, tmp_path):
 
 def test_draw_train_outlines_match_the_geometry():
     model = load_scenario(ROOT / "problems" / "open_loop_turn.toml").load_model()
-    pose = model.initial_state(e_d=2.0).reshape(3, 6)[:, :3]
+    pose = model.initial_state(e_d=2.0)[: model.n_plant].reshape(3, 6)[:, :3]
     ax = Figure().add_subplot()
     patches = draw_train(ax, model.params, pose, np.array([2.0, 2.0]))
     assert len(patches) == 4 * 3 + 2
@@ -89,7 +89,7 @@ def test_tail_pig_dolly_and_rail_are_drawn(tail_run):
     result, model = tail_run
     params = model.params
     rail = model.options.tail_rail
-    pose = result.x[-1].reshape(3, 6)[:, :3]
+    pose = result.x[-1, : model.n_plant].reshape(3, 6)[:, :3]
     e_d = np.array([result.outputs[f"e_D_{k}"][-1] for k in (2, 3, 4)])
     ax = Figure().add_subplot()
     patches = draw_train(ax, params, pose, e_d, rail=rail)

@@ -13,6 +13,8 @@ steps.
 from __future__ import annotations
 
 import math
+import shutil
+import warnings
 from pathlib import Path
 
 import casadi as ca
@@ -42,12 +44,25 @@ def _eigenvalues(model, x, u) -> np.ndarray:
     return np.linalg.eigvals(np.asarray(jac(x), dtype=float))
 
 
-def test_shipped_models_and_old_files_keep_the_seed_formulation(relaxed):
-    seed = chs.load_model(MODEL)
+def test_shipped_models_are_relaxed_and_old_files_keep_the_seed_formulation(tmp_path):
+    """Every shipped model file ends with ``[formulation] name = "relaxed"``; a file without
+    the table (written before it existed) still loads with the seed's formulation."""
+    for name, extra in (("chs_3mbc", 4 * 3 + 2), ("frictionless_3mbc", 4 * 3 + 2),
+                        ("mbc_coal_dust", 4)):
+        model = chs.load_model(MODEL.with_name(f"{name}.toml"))
+        assert model.relaxed and model.nx == model.n_plant + extra, name
+    relaxed = chs.load_model(MODEL)
+    assert relaxed.state_names[18:21] == ("s_R_1", "s_L_1", "s_R_2")
+    assert relaxed.state_names[-2:] == ("z_2", "z_3")
+    shutil.copytree(MODEL.parent / "terrain", tmp_path / "terrain")
+    text = MODEL.read_text()
+    old = tmp_path / "old.toml"
+    old.write_text(text[: text.index("[formulation]")])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no notice either: the whole table is optional
+        seed = chs.load_model(old)
     assert seed.params.formulation.name == "seed" and seed.nx == 18 and not seed.relaxed
-    assert relaxed.nx == 18 + 4 * 3 + 2 and relaxed.state_names[18:21] == (
-        "s_R_1", "s_L_1", "s_R_2")
-    assert relaxed.state_names[-2:] == ("z_2", "z_3") and relaxed.seed() == seed
+    assert relaxed.seed() == seed  # the same model (the source file is not compared)
 
 
 @pytest.mark.parametrize(("speed", "radius", "e_d"), [
@@ -185,6 +200,7 @@ def test_rk4_at_20_ms_reproduces_cvodes(relaxed):
     ("formulation.rail_stiffness", 0.0, "must be >= 1000 [N/m]"),
     ("formulation.relaxation_length", -1.0, "must be >= 0.01 [m]"),
     ("formulation.lateral_time", 0.0, "must be >= 0.0001 [s]"),
+    ("dolly.friction", 0.0, "the relaxed formulation's dolly bristle needs friction > 0"),
 ])
 def test_bad_formulation_values_name_the_key(key, value, detail):
     with pytest.raises(ModelFileError) as info:

@@ -205,7 +205,7 @@ def test_entry_to_crosscut_scenario_places_the_train_on_the_path():
     assert s.initial.s_head == 20.0 and s.path.length > 70.0
     model = s.load_model()
     x0 = s.initial.state(model, s.path)
-    proj = s.path.project(x0[0::6], x0[1::6])
+    proj = s.path.project(x0[0 : model.n_plant : 6], x0[1 : model.n_plant : 6])
     np.testing.assert_allclose(proj.lateral, 0.0, atol=1e-9)
     assert proj.s[0] == pytest.approx(20.0) and np.all(np.diff(proj.s) < -15.0)
     assert s.to_dict()["path"]["crosscut"] == 2 and s.to_dict()["mine"]["n_entries"] == 3

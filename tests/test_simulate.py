@@ -366,21 +366,29 @@ def test_bad_options_raise_value_error(kwargs, match):
         SimOptions(**kwargs)
 
 
-def test_default_rk4_step_follows_the_stiffness_of_the_train():
-    """3-MBC train with dolly_velocity 1e-4 m/s near rest (dolly stick mode ~ -4e3 1/s): the
-    default rk4 step comes from the spectral radius at the start and stays on cvodes."""
+@pytest.mark.parametrize("formulation", ["seed", "relaxed"])
+def test_default_rk4_step_follows_the_stiffness_of_the_train(formulation):
+    """3-MBC train, MBC 1 starting into a left turn. The seed's formulation with
+    dolly_velocity 1e-4 m/s near rest (dolly stick mode ~ -4e3 1/s): the default rk4 step
+    comes from the spectral radius at the start. The relaxed one has no mode faster than
+    ~100 1/s (tests/test_relaxed.py): 2 / rho is beyond the 2.5 ms cap, which sets the step.
+    Either way the run stays on a tight cvodes run."""
     from chs_ocp import load_model
     from chs_ocp.sim.simulate import spectral_radius
 
-    model = load_model("models/chs_3mbc.toml")
+    model = load_model("models/chs_3mbc.toml", overrides={"formulation.name": formulation})
     x0 = model.initial_state(speed=0.5)
     u = np.array([0.6, 0.5, 0.5, 0.5, 0.5, 0.5])  # MBC 1 starts turning left
     rho = spectral_radius(model.dynamics(), x0, u)
-    assert 1e3 < rho < 1e5
     rk4 = simulate(model, x0, u, 1.5, method="rk4")
     ref = simulate(model, x0, u, 1.5, options=SimOptions(reltol=1e-10, abstol=1e-10))
     assert rk4.success and ref.success
-    assert rk4.stats["step_s"] <= 2.0 / rho and rk4.stats["substeps"] > 20
+    if model.relaxed:
+        assert 10.0 < rho < 150.0 and 2.0 / rho > 2.5e-3
+        assert rk4.stats["step_s"] == pytest.approx(2.5e-3) and rk4.stats["substeps"] == 20
+    else:
+        assert 1e3 < rho < 1e5
+        assert rk4.stats["step_s"] <= 2.0 / rho and rk4.stats["substeps"] > 20
     positions = [i for i, name in enumerate(model.state_names) if name[0] in "XY"]
     assert np.max(np.abs(rk4.x[:, positions] - ref.x[:, positions])) < 1e-4
     assert rk4.metadata["model_options"] == {**rk4.metadata["model_options"],

@@ -4,6 +4,10 @@ The full study is ``benchmarks/smoothing_study.py``; these tests check its core 
 ratios and two smoothing scales: smoothed steady turning converges to the exact model as
 eps -> 0, the smoothed model turns faster than the exact one near straight running, the
 recommended default is within 2% in a real turn, and the RK4 step limit shrinks with eps.
+
+The study is one of the seed's equations (its smoothed quasi-static contacts), so it runs on
+``model.seed()``; the relaxed formulation has the same steady states (tests/test_relaxed.py)
+and none of the stiffness whose growth with 1/eps is checked here.
 """
 
 from __future__ import annotations
@@ -30,8 +34,8 @@ ROOT_TOL = 1e-8
 
 
 def model(eps: float) -> Model:
-    """The one-MBC model with velocity smoothing ``eps`` [m/s]."""
-    return load_model(MODEL, overrides={"smoothing.velocity": eps})
+    """The one-MBC model, the seed's formulation, with velocity smoothing ``eps`` [m/s]."""
+    return load_model(MODEL, overrides={"smoothing.velocity": eps}).seed()
 
 
 def yaw_rates(ratio: float, eps_values) -> tuple[list[float], float]:

@@ -19,14 +19,17 @@ CHAIN = load_model(MODELS / "chs_3mbc.toml")
 
 @pytest.mark.parametrize("model", [ONE, CHAIN], ids=["one", "chain"])
 def test_straight_trim(model):
-    """Straight running: zero yaw rates, equal track speeds, no side-slip, steady."""
+    """Straight running: zero yaw rates, equal track speeds, no side-slip, steady (relaxed:
+    the extra states at rest too)."""
     x, u = trim(model, 0.5)
-    np.testing.assert_allclose(x[5::6], 0.0, atol=1e-12)
+    plant = x[: model.n_plant]
+    np.testing.assert_allclose(plant[5::6], 0.0, atol=1e-12)
     np.testing.assert_allclose(u[0::2], u[1::2], atol=1e-12)
-    np.testing.assert_allclose(x[4::6], 0.0, atol=1e-12)
+    np.testing.assert_allclose(plant[4::6], 0.0, atol=1e-12)
     xdot = np.asarray(model.dynamics()(x, u)).ravel()
     np.testing.assert_allclose(xdot[[6 * j + k for j in range(model.n_mbc) for k in (3, 4, 5)]],
                                0.0, atol=1e-9)
+    np.testing.assert_allclose(xdot[model.n_plant :], 0.0, atol=1e-9)
     assert np.all(u > 0.5)  # track slip against the longitudinal resistance
 
 
@@ -35,7 +38,7 @@ def test_chain_turn_is_a_rigid_rotation(radius):
     """Every MBC on the circle, tangent velocity, yaw rate V/R, dollies at e_D."""
     tr = trim(CHAIN, 0.5, radius)
     x, u = tr
-    np.testing.assert_allclose(x[5::6], 0.5 / radius, rtol=1e-12)
+    np.testing.assert_allclose(x[5 : CHAIN.n_plant : 6], 0.5 / radius, rtol=1e-12)
     for j in range(3):
         _, e_y, e_psi = tr.path.coordinates(*x[6 * j : 6 * j + 3])
         assert abs(e_y) < 1e-9 and e_psi == pytest.approx(-tr.sideslip[j], abs=1e-12)

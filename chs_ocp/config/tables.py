@@ -247,7 +247,9 @@ class SmoothingParams(_Table):
 @declared
 class FormulationParams(_Table):
     """How the contacts are formulated: the seed's equations, or the relaxed (well-conditioned)
-    formulation of the same physics (``docs/formulation.md``).
+    formulation of the same physics (``docs/formulation.md``). Every shipped model file selects
+    ``"relaxed"``; a file without the table is the seed's (files of the published schema keep
+    their meaning).
 
     ``"seed"``: quasi-static track slip (4.12-4.17), the lateral resistance and turning moment
     with the smoothed Coulomb sign (4.19-4.22) and the dollies' smoothed Coulomb friction

@@ -207,7 +207,7 @@ def _build(params: ModelParams, rail: tuple[float, float, float],
 
 
 def _function(model: Model, layout: MineLayout, pillars: Sequence[int] | None, scale: float,
-              name: str) -> ca.Function:
+              name: str, nx: int) -> ca.Function:
     polygons = layout.obstacles()
     chosen = range(len(polygons)) if pillars is None else pillars
     if not len(chosen):
@@ -217,7 +217,7 @@ def _function(model: Model, layout: MineLayout, pillars: Sequence[int] | None, s
             raise ValueError(f"pillars: index {k} is not an obstacle of the layout "
                              f"(0..{len(polygons) - 1}, see MineLayout.obstacles)")
     key = tuple(tuple(map(tuple, polygons[k].tolist())) for k in chosen)
-    return _build(model.params, model.options.tail_rail, key, float(scale), name, model.nx)
+    return _build(model.params, model.options.tail_rail, key, float(scale), name, nx)
 
 
 def clearance_function(model: Model, layout: MineLayout, pillars: Sequence[int] | None = None,
@@ -239,18 +239,18 @@ def clearance_function(model: Model, layout: MineLayout, pillars: Sequence[int] 
     Returns
     -------
     casadi.Function
-        ``clearance(x)``: state (6N) -> clearances (N + n_pig) [m] in the order of
+        ``clearance(x)``: state (nx) -> clearances (N + n_pig) [m] in the order of
         :func:`clearance_names`; positive clear, negative penetrating. SX, differentiable.
     """
     if not smoothing > 0.0:
         raise ValueError(f"smoothing must be > 0 [m], got {smoothing!r}")
-    return _function(model, layout, pillars, smoothing, "clearance")
+    return _function(model, layout, pillars, smoothing, "clearance", model.nx)
 
 
 def exact_clearance_function(model: Model, layout: MineLayout,
                              pillars: Sequence[int] | None = None) -> ca.Function:
     """Exact signed clearances, ``clearance_exact(x)`` (as :func:`clearance_function`)."""
-    return _function(model, layout, pillars, 0.0, "clearance_exact")
+    return _function(model, layout, pillars, 0.0, "clearance_exact", model.nx)
 
 
 def exact_clearances(model: Model, layout: MineLayout, x,
@@ -261,8 +261,9 @@ def exact_clearances(model: Model, layout: MineLayout, x,
     ----------
     model, layout, pillars
         As :func:`clearance_function`.
-    x : array_like, shape (6N,) or (n, 6N)
-        A state or states over time.
+    x : array_like, shape (nx,) or (n, nx)
+        A state or states over time; the plant states alone (6N columns) will do: only the
+        poses matter.
 
     Returns
     -------
@@ -270,8 +271,8 @@ def exact_clearances(model: Model, layout: MineLayout, x,
         ``clearance_mbc_i``, ``clearance_pig_i`` and ``min_clearance`` (over the bodies) [m]:
         floats for one state, arrays (n,) for a trajectory.
     """
-    states = np.atleast_2d(np.asarray(x, dtype=float))
-    fn = exact_clearance_function(model, layout, pillars)
+    states = np.atleast_2d(np.asarray(x, dtype=float))[:, : model.n_plant]
+    fn = _function(model, layout, pillars, 0.0, "clearance_exact", model.n_plant)
     values = np.array(fn.map(states.shape[0])(states.T))
     if np.ndim(x) == 1:
         values = values[:, 0]

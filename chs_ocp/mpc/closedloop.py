@@ -127,7 +127,7 @@ def run_nmpc(
         The plant (may differ from ``controller.model``).
     controller : NMPC
         The controller (reset first).
-    x0 : array_like, shape (6N,)
+    x0 : array_like, shape (nx,)
         Initial state of the plant.
     t_final : float
         Duration [s].

@@ -41,7 +41,7 @@ __all__ = [
 
 
 def initial_state(scenario: Scenario, model: Model) -> np.ndarray:
-    """The scenario's initial state (6N,): laid along its path (``s_head``) or straight.
+    """The scenario's initial state (nx,): laid along its path (``s_head``) or straight.
 
     Raises
     ------

@@ -108,7 +108,7 @@ class InitialSpec(BaseModel):
         return self
 
     def state(self, model: Model, path: MinePath | None = None) -> np.ndarray:
-        """The initial state (6N,) of ``model``.
+        """The initial state (nx,) of ``model``.
 
         With ``s_head`` the train is laid along ``path`` (``chs_ocp.mine.path.place_train``:
         every MBC centre on the path, dollies mid-travel), otherwise straight from ``x, y,
