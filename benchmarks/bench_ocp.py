@@ -24,8 +24,8 @@ from chs_ocp.runs.scenario import load_scenario
 
 PROBLEMS = ("straight_run", "mbc_turn_min_time", "crosscut_turn_min_time")
 SHOOTING = ("straight_run", "mbc_turn_min_time")
-"""Problems also solved by multiple shooting (RK4 on the 3-MBC train would need hundreds of
-substeps per interval: its stiffest mode is about -750 1/s with the optimizer's smoothing)."""
+"""Problems also solved by multiple shooting (RK4, warm-started from the collocation solution).
+"""
 COLUMNS = (
     common.Column("problem", "problem"),
     common.Column("transcription", "transcription"),
@@ -47,7 +47,7 @@ def run_problem(name: str, solvers: tuple[str, ...], shooting: bool) -> list[dic
     rows = []
     for solver in solvers:
         col = solve(problem, spec.transcription_method(),
-                    SolverOptions(solver=solver, max_iter=spec.max_iter,
+                    SolverOptions(solver=solver, max_iter=spec.max_iter, tol=spec.tol,
                                   hessian=spec.hessian), guess)
         label = "collocation" + (" (DAE form)" if spec.implicit else "")
         methods = [(label, col)]

@@ -51,6 +51,7 @@ BAD_VALUES = {
     "speed": "-0.5",
     "distance": "0",
     "duration": "nan",
+    "tol": "0",
     "lookahead": "0.0",
     "s_exit": "-5.0",
     # may be zero, not negative
@@ -144,9 +145,14 @@ def test_resimulation_touching_a_pillar_fails_the_run(tmp_path, capsys):
     nodes (measured 3 mm; 0.01 m) and cuts the corner between two of them (measured -0.039 m;
     the test asks for a penetration of 1 cm, four times its measured value in the former and a
     quarter in the latter).
+
+    On the seed's formulation: on grids this coarse the relaxed model's re-simulation is off
+    by 0.8-4.4 cm at the nodes (6-12 intervals; 2.4 cm on 8), as much as the corner cut, so
+    the run would not tell the two apart (on the scenario's 40 intervals it is 1.8 mm).
     """
     out = tmp_path / "coarse"
-    code, err = run_optimize(capsys, TURN, out, "ocp.margin=0", "ocp.intervals=8")
+    code, err = run_optimize(capsys, TURN, out, "ocp.margin=0", "ocp.intervals=8",
+                             "model.formulation.name=seed")
     assert code == EXIT_FAILED
     summary = json.loads((out / "summary.json").read_text())
     assert not summary["success"]
@@ -157,7 +163,7 @@ def test_resimulation_touching_a_pillar_fails_the_run(tmp_path, capsys):
     assert check["success"], check["message"]  # it ran to the end: the clearance failed it
     assert check["min_clearance_m"] < -0.01
     assert max(check["max_position_error_m"]) < 0.01
-    scenario = load_scenario(TURN)
+    scenario = load_scenario(TURN, {"model.formulation.name": "seed"})
     nodes = exact_clearances(scenario.load_model(), scenario.mine, load_result(out).x)
     assert np.min(nodes["min_clearance"]) > -1e-3
 

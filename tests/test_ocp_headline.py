@@ -5,16 +5,20 @@ it (:func:`chs_ocp.runs.ocp.run_ocp`: the closed-loop NMPC warm start, IPOPT to 
 the re-simulations on the nominal model and on the optimizer's), and the README's figures are
 checked against it.
 
-Spread of the figures (measured on a 2-core machine; IPOPT converges to the same final time to
-1e-9 at tol 1e-6 and 1e-8, so what varies is the local optimum found): with the NMPC warm start
-at 0.80, 0.83, 0.84 and 0.85 m/s (the scenario's), the final time is 55.3116, 55.3095, 55.3100
-and 55.3048 s (spread 0.012 %); the open-loop re-simulation over 55 s amplifies the small
-differences between these optima: on the nominal model the largest MBC-centre error is 0.046 /
-0.053 / 0.077 / 0.043 m, the heading error 0.23 / 0.23 / 0.27 / 0.20 deg, the dolly error
-0.043 / 0.041 / 0.042 / 0.037 m, the clearance 0.139 / 0.140 / 0.088 / 0.102 m; on the
-optimizer's model the centre error is 0.092 / 0.099 / 0.084 / 0.088 m. The thresholds below
-are the README's figures (those of the scenario's warm start) widened to cover that spread, so
-that a different but equivalent local optimum (another BLAS, another machine) passes.
+The scenario optimizes on the relaxed model with a 25x softer dolly mounting (its
+``optimizer_overrides``; on the model file's rail IPOPT stalls, docs/formulation.md) and
+re-simulates on the model file's model.
+
+Spread of the figures (measured on a 2-core machine): with the NMPC warm start at 0.80, 0.83,
+0.84 and 0.85 m/s (the scenario's), the final time is 55.3103, 55.3226, 55.3285 and 55.3103 s
+(spread 0.034 %); the open-loop re-simulation over 55 s on the model file's model (the rail
+25x stiffer than the optimizer's) is 0.325 / 0.263 / 0.322 / 0.324 m off in the largest
+MBC-centre error, 0.90 / 1.07 / 0.98 / 0.90 deg in heading, 0.092 / 0.122 / 0.091 / 0.092 m
+in the dollies, and keeps 0.016 / 0.015 / 0.017 / 0.016 m from the pillars; on the optimizer's
+model the centre error is 0.138 / 0.145 / 0.144 / 0.138 m and the clearance 0.050 / 0.038 /
+0.050 / 0.050 m. The thresholds below are the README's figures (those of the scenario's warm
+start) widened to cover that spread, so that a different but equivalent local optimum
+(another BLAS, another machine) passes.
 
 Duration: about 20-35 s of IPOPT, 10-20 s of NMPC warm start and 25-55 s of re-simulations
 (the larger figures on a loaded machine).
@@ -36,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # the module fixture (up to about 2 min on a loaded 2-core machine) is paid by the first test
 pytestmark = pytest.mark.timeout(600)
 
-DOCUMENTED_FINAL_TIME = 55.30
+DOCUMENTED_FINAL_TIME = 55.31
 """README: minimum time of the 3-MBC crosscut turn [s]."""
 
 
@@ -51,9 +55,9 @@ def crosscut():
 
 def test_crosscut_turn_reaches_the_documented_minimum_time(crosscut):
     """Minimum-time 90 deg turn of the 3-MBC train into a 10 m crosscut, from the NMPC warm
-    start: solved, every constraint satisfied, final time 55.30 s.
+    start: solved, every constraint satisfied, final time 55.31 s.
 
-    Tolerance 0.2 %: 16 times the spread over warm starts (0.012 %, module docstring), and
+    Tolerance 0.2 %: six times the spread over warm starts (0.034 %, module docstring), and
     five times tighter than the issue's 1 %. The terminal alignment and the re-simulation on
     the nominal model (``success``) hold too.
     """
@@ -105,21 +109,21 @@ def test_crosscut_turn_dollies_keep_their_margin(crosscut):
 def test_crosscut_turn_resimulation_within_the_documented_error(crosscut):
     """The optimal track speeds re-simulated open loop (CVODES, 55 s) reproduce the optimum.
 
-    README: on the nominal model (dolly smoothing 1e-4 m/s) within 0.05 m (MBC centres),
-    heading 0.2 deg, dollies 0.04 m, and 0.10 m from the pillars; on the optimizer's model
-    (0.1 m/s; the transcription error of 40 intervals alone) within 0.09 m. Thresholds: these
-    widened to the spread over warm starts (module docstring, rounded up): 0.08 m, 0.3 deg,
-    0.05 m, >= 0.08 m, 0.11 m. The former thresholds were 0.3 and 0.2 m.
+    README: on the model file's model within 0.32 m (MBC centres), heading 0.9 deg, dollies
+    0.09 m, and 0.016 m from the pillars; on the optimizer's model (the transcription error of
+    40 intervals alone) within 0.14 m and 0.05 m from the pillars. Thresholds: these widened
+    to the spread over warm starts (module docstring, rounded up): 0.4 m, 1.3 deg, 0.15 m,
+    > 0.01 m; 0.2 m, > 0.02 m.
     """
     _, _, _, res = crosscut
     assert res.success, res.message  # the re-simulations run on a solution only
     nominal = res.metrics["resimulation"]
     assert nominal["success"], nominal["message"]
-    assert max(nominal["max_position_error_m"]) < 0.08  # [m]
-    assert nominal["max_heading_error_deg"] < 0.3
-    assert nominal["max_dolly_error_m"] < 0.05  # [m]
-    assert nominal["min_clearance_m"] > 0.08  # [m]
+    assert max(nominal["max_position_error_m"]) < 0.4  # [m]
+    assert nominal["max_heading_error_deg"] < 1.3
+    assert nominal["max_dolly_error_m"] < 0.15  # [m]
+    assert nominal["min_clearance_m"] > 0.01  # [m]
     same = res.metrics["resimulation_optimizer_model"]
     assert same["success"], same["message"]
-    assert max(same["max_position_error_m"]) < 0.11  # [m]
-    assert same["min_clearance_m"] > 0.0
+    assert max(same["max_position_error_m"]) < 0.2  # [m]
+    assert same["min_clearance_m"] > 0.02  # [m]

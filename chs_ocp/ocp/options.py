@@ -18,6 +18,7 @@ Schema of ``[ocp]`` (SI units; every key optional unless marked; the defaults ar
                                 # chs_ocp.mpc.controller: keeps the dollies and bodies within
                                 # limits)
     max_iter = 1000
+    tol = 1e-6                  # IPOPT's convergence tolerance (its scaled NLP error)
     track_speed_max = 1.0       # [m/s]
     track_accel_max = 0.5       # [m/s^2]
     margin = 0.1                # turn: clearance to the pillar ribs [m]
@@ -87,6 +88,9 @@ class OcpOptions:
         Warm start of the turn and tracking problems.
     max_iter : int
         Iteration limit.
+    tol : float
+        Convergence tolerance of the solver (IPOPT: the scaled NLP error; the constraint
+        violation must also be below IPOPT's ``constr_viol_tol``, 1e-4).
     track_speed_max : float
         Track-speed limit [m/s].
     track_accel_max : float
@@ -133,6 +137,8 @@ class OcpOptions:
         "turn, tracking: warm start by pure pursuit or by the closed-loop NMPC",
         default="pursuit")
     max_iter: int = integer("iteration limit of the solver", default=1000, ge=1, le=100_000)
+    tol: float = quantity("-", "convergence tolerance of the solver (IPOPT: scaled NLP error)",
+                          default=1e-6, gt=0.0, le=1.0, usual=(1e-10, 1e-2))
     track_speed_max: float = quantity("m/s", "limit of the track speeds", default=1.0, gt=0.0,
                                       le=SPEED_MAX, usual=(0.1, 2.0))
     track_accel_max: float = quantity("m/s^2", "limit of the track accelerations",

@@ -32,7 +32,9 @@ def replay(result: Result, model: Model, dt: float = 0.05,
         An OCP solution (:func:`chs_ocp.ocp.solver.solve`).
     model : Model
         The simulated model: the optimizer's (transcription error) or the nominal one, when
-        the optimizer used a smoother model (modelling error as well).
+        the optimizer used a smoother model (modelling error as well), also of another
+        formulation (the plant states are compared; a relaxed model starts with its extra
+        states at their fixed point).
     dt : float
         Simulation step [s].
     layout : MineLayout, optional
@@ -50,11 +52,15 @@ def replay(result: Result, model: Model, dt: float = 0.05,
     t = np.asarray(result.t)
     steps = np.arange(0.0, t[-1] - 1e-9, dt) + 0.5 * dt
     speeds = np.column_stack([np.interp(steps, t, col) for col in np.asarray(result.u).T])
-    sim = simulate(model, result.x[0], speeds, float(t[-1]), dt=dt)
+    x0 = np.asarray(result.x[0], dtype=float)
+    if x0.size != model.nx:  # another formulation: the plant state, its extra states at rest
+        x0 = model.extend(x0[: model.n_plant], np.asarray(result.u[0], dtype=float))
+    sim = simulate(model, x0, speeds, float(t[-1]), dt=dt)
     upto = t[t <= sim.t[-1] + 1e-9]
-    states = np.column_stack([np.interp(upto, sim.t, col) for col in sim.x.T])
-    ref = np.asarray(result.x)[: upto.size]
-    pose = (states - ref)[:, : model.n_plant].reshape(upto.size, model.n_mbc, 6)
+    plant = model.n_plant
+    states = np.column_stack([np.interp(upto, sim.t, col) for col in sim.x[:, :plant].T])
+    ref = np.asarray(result.x)[: upto.size, :plant]
+    pose = (states - ref).reshape(upto.size, model.n_mbc, 6)
     distance = np.hypot(pose[..., 0], pose[..., 1])
     metrics = {
         "success": bool(sim.success), "message": sim.message,

@@ -218,7 +218,7 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     result_warm_start = spec.warm_start if guess is not None else "none"
     say(f"ocp: solving with {spec.solver}, {spec.transcription}, {spec.intervals} intervals")
     result = solve(problem, spec.transcription_method(),
-                   SolverOptions(solver=spec.solver, max_iter=spec.max_iter,
+                   SolverOptions(solver=spec.solver, max_iter=spec.max_iter, tol=spec.tol,
                                  hessian=spec.hessian), guess)
     result.metadata["ocp"] = dataclasses.asdict(spec)
     result.metadata["warm_start_used"] = result_warm_start
