@@ -338,3 +338,33 @@ def test_pin_out_of_reach_is_an_event():
     assert "out of the pig's reach" in TRAIN.check_state(x)
     with pytest.raises(ValueError, match="reach"):
         chs.simulate(TRAIN, x, [0.5] * 6, 1.0)
+
+
+def test_relaxed_dolly_bristles_are_passive_and_internal():
+    """No ground forces (c = phi = mu_x = mu_y = 0) but dolly friction (mu = 0.1, end zones
+    2.0), relaxed formulation: the bristle forces act between each dolly and its MBC, so the
+    linear and angular momenta are conserved (1e-6), and the bristle is passive: the kinetic
+    energy plus the elastic energy ``sigma0 z^2 / 2`` of the bristles never increases (beyond
+    the integration error, 1e-8 of the energy), and it does decrease (the dollies slide and
+    their mountings damp)."""
+    model = chs.load_model("models/frictionless_3mbc.toml",
+                           overrides={"dolly.friction": 0.1, "dolly.end_zone_friction": 2.0})
+    assert model.relaxed
+    plant = model.initial_state(speed=0.5)[: model.n_plant]
+    plant[3::6] += [0.05, -0.05, 0.03]
+    plant[4::6] += [0.005, -0.01, 0.008]
+    plant[5::6] += [0.01, -0.008, 0.005]
+    x0 = model.extend(plant, np.zeros(model.nu))
+    res = chs.simulate(model, x0, np.zeros(6), 20.0, dt=0.05, options=TIGHT)
+    assert res.success, res.message
+    kinetic, momentum, angular = invariants(model, res)
+    bristles = [k for k, name in enumerate(model.state_names) if name.startswith("z_")]
+    elastic = 0.5 * model.params.formulation.rail_stiffness * np.sum(res.x[:, bristles] ** 2,
+                                                                     axis=1)
+    energy = kinetic + elastic
+    assert np.max(np.diff(energy)) <= 1e-8 * energy[0]
+    assert energy[-1] < 0.999 * energy[0]
+    p_scale = np.linalg.norm(momentum[0])
+    assert np.max(np.linalg.norm(momentum - momentum[0], axis=1)) / p_scale < 1e-6
+    assert np.max(np.abs(angular - angular[0])) / np.max(np.abs(angular)) < 1e-6
+    assert np.max(np.abs(res.x[:, bristles])) > 1e-4  # the bristles did carry load

@@ -42,7 +42,7 @@ def test_one_period_of_a_steady_turn_is_its_rigid_rotation():
 
 
 def test_prediction_over_a_horizon_agrees_with_the_simulator():
-    """20 periods (a 4 s horizon) of a step into a turn, held track speeds: RK4 at 25 ms
+    """20 periods (a 4 s horizon) of a step into a turn, held track speeds: RK4 at 20 ms
     agrees with CVODES at tolerance 1e-10 to 1e-5 m in every pose."""
     x = TRAIN.initial_state(speed=0.5)
     speeds = np.tile([0.56, 0.44], TRAIN.n_mbc)  # right track faster: a left turn
@@ -60,7 +60,7 @@ def test_prediction_over_a_horizon_agrees_with_the_simulator():
 
 
 def test_seed_formulation_needs_the_implicit_method():
-    """The seed's formulation (modes to -3.6e4 1/s) with RK4 at 25 ms does not hold its
+    """The seed's formulation (modes to -3.6e4 1/s) with RK4 at 20 ms does not hold its
     straight trim over a 4 s horizon (the speeds drift by ~9 %, or it blows up); Radau
     collocation (4 elements per period) holds it."""
     seed = TRAIN.seed()

@@ -98,7 +98,7 @@ def test_train_lqr_nominal_design_in_a_turn():
     > 2 gain margin per input. Nonlinear, from 0.3 m and 3 deg (where the seed's locked-dolly
     design drives dolly 3 into its travel limit): every MBC within 4 cm of the circle in 10 s,
     every dolly inside its travel, and the dollies stay where they are (measured: they slide
-    1 cm; the free-dolly design lets them slide 20 cm: it regulates the spacing with the
+    1 cm; the free-dolly design lets them slide 23 cm: it regulates the spacing with the
     dolly friction as a disturbance).
     """
     tr = trim(CHAIN, 0.5, 25.0)

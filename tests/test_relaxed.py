@@ -23,7 +23,8 @@ import pytest
 
 import chs_ocp as chs
 from chs_ocp.config.model_file import ModelFileError
-from chs_ocp.control.steady import rk4_step_limit
+from chs_ocp.config.params import GRAVITY
+from chs_ocp.control.steady import rk4_step_limit, steady_state
 from chs_ocp.control.trim import TrimOptions, trim
 from chs_ocp.physics import smooth
 from chs_ocp.physics.relaxed import bristle
@@ -302,3 +303,33 @@ def test_transients_converge_to_the_seeds(relaxed, case):
     np.testing.assert_allclose(b[velocities], a[velocities], atol=1e-4)
     assert np.max(np.abs(b[positions] - a[positions])) < (0.2 if case == "step" else 0.05)
     assert np.max(np.abs(b[headings] - a[headings])) < 0.02
+
+
+@pytest.mark.parametrize("speeds", [[0.8] * 6, [0.52, 0.48] * 3])
+def test_steady_state_of_the_relaxed_chain_sticks_its_dollies(speeds):
+    """``steady_state`` of the relaxed train at fixed poses (straight, and a curvature the
+    poses do not fit): every rate of the velocities and contact states vanishes (1e-9); every
+    dolly either sticks (``v_D = 0`` with a bristle load within its capacity; the seed's
+    smoothed friction lets it creep at ~1e-4 m/s) or slides with the bristle at its Coulomb
+    capacity; the velocities are the seed's to 1e-3 m/s."""
+    relaxed = chs.load_model(MODEL)
+    u = np.asarray(speeds)
+    guess = relaxed.initial_state(speed=0.6)[: relaxed.n_plant]
+    x, residual = steady_state(relaxed, u, guess)
+    assert residual < 1e-9
+    rates = np.asarray(relaxed.dynamics()(x, u)).ravel()
+    assert np.abs(rates[relaxed.n_plant :]).max() < 1e-9
+    out = relaxed.outputs()(x=x, u=u)
+    sigma0 = relaxed.params.formulation.rail_stiffness
+    for k in (2, 3):
+        normal = float(smooth.abs_(float(out[f"N_{k}"]), relaxed.params.smoothing.force))
+        capacity = float(out[f"mu_D_{k}"]) * (normal + (
+            relaxed.params.dolly.mass + 0.5 * relaxed.params.pig.mass) * GRAVITY)
+        force, v_d = x[relaxed.state_names.index(f"z_{k}")] * sigma0, float(out[f"v_D_{k}"])
+        if abs(v_d) < 1e-7:  # sticking (to the root's tolerance): a load within the capacity
+            assert 0.0 < abs(force) < capacity
+        else:  # sliding: the Coulomb force, against the motion of the dolly on its MBC
+            assert force * v_d > 0 and abs(force) == pytest.approx(capacity, rel=1e-6)
+    seed_x, _ = steady_state(relaxed.seed(), u, guess)
+    velocities = [6 * j + c for j in range(3) for c in (3, 4, 5)]
+    np.testing.assert_allclose(x[velocities], seed_x[velocities], atol=1e-3)

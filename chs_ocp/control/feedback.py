@@ -109,7 +109,13 @@ def feedback_coordinates(model: Model, names, x, errors: PathErrors) -> np.ndarr
     numpy.ndarray, shape (len(names),)
         In the units of the state and path errors (m, rad, m/s, rad/s; slips -).
     """
-    full = np.asarray(x, dtype=float)
+    full = np.asarray(x, dtype=float).ravel()
+    if full.size != model.nx:  # a plant of another formulation
+        if model.relaxed:
+            raise ValueError(f"feedback_coordinates: a design on the relaxed formulation feeds "
+                             f"back its contact states; the state has {full.size} entries, "
+                             f"the design model {model.nx}")
+        full = full[: model.n_plant]  # a seed design on a relaxed plant: its plant states
     values = dict(zip(model.state_names, full, strict=True))
     for i in range(model.n_mbc):
         values[f"ey_{i + 1}"] = errors.lateral[i]

@@ -108,10 +108,17 @@ def _velocity_indices(n_mbc: int) -> np.ndarray:
     return np.array([6 * j + k for j in range(n_mbc) for k in (3, 4, 5)])
 
 
+def _dynamic_indices(model: Model) -> np.ndarray:
+    """Indices of the states a steady state solves for: the velocities, and for a relaxed
+    model the contact states (slips, filtered velocities, bristles) too."""
+    return np.r_[_velocity_indices(model.n_mbc), np.arange(model.n_plant, model.nx)]
+
+
 @functools.lru_cache(maxsize=64)
 def _velocity_residual(model: Model) -> ca.Function:
-    """``(g, dg/dv) = fn(v, pose, u)``: velocity rows of ``f`` and their Jacobian in ``v``."""
-    idx = _velocity_indices(model.n_mbc)
+    """``(g, dg/dv) = fn(v, pose, u)``: the rows of ``f`` of :func:`_dynamic_indices` and
+    their Jacobian in those states (``v``; ``pose`` the others)."""
+    idx = _dynamic_indices(model)
     pose_idx = np.setdiff1d(np.arange(model.nx), idx)
     v = ca.SX.sym("v", idx.size)
     pose = ca.SX.sym("pose", pose_idx.size)
@@ -136,9 +143,10 @@ def _velocity_residual(model: Model) -> ca.Function:
 def _steady_root(model: Model, tol: float, max_iter: int) -> tuple[ca.Function, ca.Function]:
     """Residual ``g(v, [pose; u])`` of :func:`steady_state` and its rootfinder (built once)."""
     fn = _velocity_residual(model)
-    v = ca.SX.sym("v", 3 * model.n_mbc)
-    p = ca.SX.sym("p", 3 * model.n_mbc + model.nu)
-    pose, u = p[: 3 * model.n_mbc], p[3 * model.n_mbc :]
+    n_v = _dynamic_indices(model).size
+    v = ca.SX.sym("v", n_v)
+    p = ca.SX.sym("p", model.nx - n_v + model.nu)
+    pose, u = p[: model.nx - n_v], p[model.nx - n_v :]
     residual = ca.Function("steady", [v, p], [fn(v, pose, u)[0]], ["v", "p"], ["g"])
     return build_rootfinder(residual, tol, max_iter), residual
 
@@ -183,11 +191,13 @@ def steady_state(
     guess : array_like, shape (nx,), optional
         Starting state; its poses are kept. Default :func:`kinematic_guess`. Continuation (the
         root of a nearby problem as the guess) makes the hard cases converge. A relaxed model
-        is solved on its seed formulation (:meth:`Model.seed`; the same steady states) and
-        its extra states are put at their fixed point (:meth:`Model.extend`).
+        solves for its contact states too (slips, filtered velocities, bristles: a sticking
+        dolly's ``v_D = 0`` and its bristle load); from a plant state (6N) or no guess it
+        starts from the seed formulation's root with each bristle carrying the seed's dolly
+        friction.
     tol : float
-        Stop when the max-norm of the velocity rows of ``xdot`` is below ``tol``
-        [m/s^2, rad/s^2].
+        Stop when the max-norm of the velocity rows of ``xdot`` (relaxed: and of the contact
+        states' rows) is below ``tol`` [m/s^2, rad/s^2; 1/s, m/s].
     max_iter : int
         Maximum number of Newton iterations.
 
@@ -207,34 +217,31 @@ def steady_state(
     returned with its residual.
     """
     track = np.asarray(u, dtype=float).reshape(model.nu)
-    if model.relaxed:
-        return _relaxed_steady_state(model, track, guess, tol, max_iter)
-    x = kinematic_guess(model, track) if guess is None else np.array(guess, dtype=float)
+    if model.relaxed and (guess is None or np.size(guess) == model.n_plant):
+        x = _relaxed_guess(model, track, guess, tol, max_iter)
+    else:
+        x = kinematic_guess(model, track) if guess is None else np.array(guess, dtype=float)
     if x.shape != (model.nx,):
         raise ValueError(f"guess must have shape ({model.nx},), got {x.shape}")
-    idx = _velocity_indices(model.n_mbc)
+    idx = _dynamic_indices(model)
     rootfinder, residual = _steady_root(model, float(tol), int(max_iter))
     x[idx], norm = solve_root(rootfinder, residual, x[idx], np.r_[np.delete(x, idx), track])
     return x, norm
 
 
-def _relaxed_steady_state(model: Model, u: np.ndarray, guess, tol: float,
-                          max_iter: int) -> tuple[np.ndarray, float]:
-    """:func:`steady_state` of a relaxed model: the seed's steady velocities, the slips and
-    filtered velocities at their fixed point, every bristle carrying the seed's dolly friction
-    (``z = f_D / sigma0``: zero at rest, the sliding deflection when sliding faster than the
-    seed's smoothing scale); the residual is the relaxed model's own."""
+def _relaxed_guess(model: Model, u: np.ndarray, guess, tol: float,
+                   max_iter: int) -> np.ndarray:
+    """Start of a relaxed model's :func:`steady_state`: the seed's steady velocities, the
+    slips and filtered velocities at their fixed point, every bristle carrying the seed's
+    dolly friction (``z = f_D / sigma0``)."""
     seed = model.seed()
-    plant = None if guess is None else np.asarray(guess, dtype=float)[: model.n_plant]
-    x_seed, _ = steady_state(seed, u, plant, tol, max_iter)
+    x_seed, _ = steady_state(seed, u, guess, tol, max_iter)
     x = model.extend(x_seed, u)
     outputs = seed.outputs()(x=x_seed, u=u)
-    dollies = [name for name in model.state_names[model.n_plant :] if name.startswith("z_")]
-    for name in dollies:
-        x[model.state_names.index(name)] = (float(outputs[f"f_D_{name[2:]}"])
-                                            / model.params.formulation.rail_stiffness)
-    xdot = np.asarray(model.dynamics()(x, u), dtype=float).ravel()
-    return x, float(np.max(np.abs(xdot[_velocity_indices(model.n_mbc)])))
+    for k, name in enumerate(model.state_names):
+        if k >= model.n_plant and name.startswith("z_"):
+            x[k] = float(outputs[f"f_D_{name[2:]}"]) / model.params.formulation.rail_stiffness
+    return x
 
 
 def jacobian_eigenvalues(model: Model, x, u) -> np.ndarray:

@@ -10,10 +10,12 @@ the track speeds held (the simulator's zero-order hold)::
 ``Phi`` is a CasADi integrator with a fixed number of steps, so it is a smooth, differentiable
 ``casadi.Function`` that a multiple-shooting program can call at every stage (and whose
 derivatives CasADi generates). With the relaxed formulation (``[formulation] name =
-"relaxed"``, :mod:`chs_ocp.physics.relaxed`) the train's fastest mode is about 100 1/s, so
-explicit RK4 with steps of 25 ms is stable and accurate (``docs/formulation.md``): a 0.2 s
-period takes 8 steps. The seed's formulation has modes to -3.6e4 1/s; it needs the implicit
-``"collocation"`` integrator (Radau), or steps below 0.1 ms.
+"relaxed"``, :mod:`chs_ocp.physics.relaxed`) the 3-MBC train's fastest mode is 86 1/s
+running and 106 1/s at rest with the tracks stopped (RK4's linear stability limit there:
+26 ms), so explicit RK4 at 20 ms is stable with a margin and accurate (``docs/formulation.md``:
+the 60 s turn within 1e-9 m at 10-25 ms): a 0.2 s period takes 10 steps. The seed's
+formulation has modes to -3.6e4 1/s; it needs the implicit ``"collocation"`` integrator
+(Radau), or steps below 0.1 ms.
 """
 
 from __future__ import annotations
@@ -27,9 +29,9 @@ from chs_ocp.physics.model import Model
 
 __all__ = ["RK4_STEP", "dynamic_step"]
 
-RK4_STEP = 0.025
-"""Largest RK4 step of the relaxed formulation that is both stable and accurate [s]
-(``docs/formulation.md``: the 60 s turn of the 3-MBC train within 4e-9 m at 25 ms)."""
+RK4_STEP = 0.02
+"""Default RK4 step of the relaxed formulation [s]: 0.77 of the linear stability limit of the
+3-MBC train at rest (26 ms; ``docs/formulation.md``: the 60 s turn within 1e-9 m at 10-25 ms)."""
 
 
 def dynamic_step(
