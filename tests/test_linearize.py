@@ -148,6 +148,27 @@ def test_controllability_detects_an_uncontrollable_mode():
     assert poles["stable"] and poles["damping"] == pytest.approx([1 / math.sqrt(5)] * 2)
 
 
+def test_controllability_counts_repeated_eigenvalues_once():
+    """PBH with repeated eigenvalues: the uncontrollable modes at a distinct eigenvalue are
+    ``n - rank [A - lambda I, B]`` (not one per copy of the eigenvalue).
+
+    - two integrators without input and one with: rank 1 (2 lost at 0);
+    - ``diag(-1, -1, -2)``, the input reaching one of the -1 directions and -2: rank 2 (one
+      combination of the repeated pair is uncontrollable, the other is not);
+    - the relaxed train's straight path model: exactly one loss per dolly (``z - e_D``), 30 of
+      32 (the old per-copy count gave 23).
+    """
+    three = controllability(control.ss(np.zeros((3, 3)), [[0.0], [0.0], [1.0]], np.eye(3), 0))
+    assert three["rank"] == 1 and three["uncontrollable"] == [[0.0, 0.0]] * 2
+    pair = controllability(control.ss(np.diag([-1.0, -1.0, -2.0]), [[1.0], [0.0], [1.0]],
+                                      np.eye(3), 0))
+    assert pair["rank"] == 2 and pair["uncontrollable"] == [[-1.0, 0.0]]
+    assert pair["gramian_eigenvalues"] is not None
+    sys = path_error_model(CHAIN, trim(CHAIN, 0.5))
+    assert CHAIN.relaxed
+    assert controllability(sys)["rank"] == CHAIN.nx - (CHAIN.n_mbc - 1)
+
+
 def test_yaw_damping_scales_as_one_over_eps():
     """Near-straight caveat: d(M_r)/d(omega) = -mu_y W l^2 / (12 eps) at straight running.
 

@@ -51,29 +51,37 @@ def controllability(sys: control.StateSpace, tol: float = 1e-9) -> dict:
     Returns
     -------
     dict
-        ``n``; ``rank`` (n minus the uncontrollable modes); ``uncontrollable`` (their
-        eigenvalues as ``[re, im]``); ``min_pbh`` (smallest relative PBH singular value, a
-        distance to uncontrollability); ``gramian_eigenvalues`` (of the infinite-horizon
-        Gramian ``A W + W A' + B B' = 0``, ascending) or None if ``A`` is not Hurwitz
-        (integrators of the path coordinates).
+        ``n``; ``rank`` (n minus the uncontrollable modes: per distinct eigenvalue, ``n -
+        rank [A - lambda I, B]``, at most its multiplicity); ``uncontrollable`` (their
+        eigenvalues as ``[re, im]``, repeated by that count); ``min_pbh`` (smallest relative
+        PBH singular value, a distance to uncontrollability); ``gramian_eigenvalues`` (of the
+        infinite-horizon Gramian ``A W + W A' + B B' = 0``, ascending) or None if ``A`` is not
+        Hurwitz (integrators of the path coordinates).
     """
     a, b = np.asarray(sys.A), np.asarray(sys.B)
     n = a.shape[0]
     scale = np.linalg.norm(np.hstack([a, b]), 2)
     eig = np.linalg.eigvals(a)
-    pbh = np.array([
-        np.linalg.svd(np.hstack([a - lam * np.eye(n), b]), compute_uv=False)[-1] for lam in eig
-    ]) / scale
-    bad = pbh <= tol
+    clusters: list[complex] = []  # numerically repeated eigenvalues counted once
+    for lam in eig:
+        if all(abs(lam - c) > 1e-8 * scale for c in clusters):
+            clusters.append(lam)
+    uncontrollable, pbh = [], []
+    for lam in clusters:
+        sv = np.linalg.svd(np.hstack([a - lam * np.eye(n), b]), compute_uv=False) / scale
+        pbh.append(sv[-1])
+        multiplicity = int(np.sum(np.abs(eig - lam) <= 1e-8 * scale))
+        lost = min(int(np.sum(sv <= tol)), multiplicity)  # n - rank [A - lambda I, B]
+        uncontrollable += [[float(lam.real), float(lam.imag)]] * lost
     gram = None
-    if np.all(eig.real < 0):
+    if np.all(eig.real < -tol * scale):
         w = scipy.linalg.solve_continuous_lyapunov(a, -b @ b.T)
         gram = np.sort(np.linalg.eigvalsh(0.5 * (w + w.T))).tolist()
     return {
         "n": n,
-        "rank": int(n - bad.sum()),
-        "uncontrollable": [[float(v.real), float(v.imag)] for v in eig[bad]],
-        "min_pbh": float(pbh.min()),
+        "rank": int(n - len(uncontrollable)),
+        "uncontrollable": uncontrollable,
+        "min_pbh": float(min(pbh)),
         "gramian_eigenvalues": gram,
     }
 
