@@ -301,9 +301,8 @@ def test_optimizer_overrides_accept_nested_tables():
     from chs_ocp.runs.scenario import load_scenario
 
     path = Path(__file__).resolve().parents[1] / "problems" / "crosscut_turn_min_time.toml"
-    quoted = load_scenario(path)
-    dotted = ocp_spec(quoted).optimizer_overrides  # the file's quoted dotted keys
-    assert dotted
+    dotted = {"formulation.rail_stiffness": 2e4, "smoothing.force": 50.0}
+    quoted = load_scenario(path, {"ocp.optimizer_overrides": dotted})
     tables: dict = {}
     for key, value in dotted.items():
         table, field = key.split(".")
@@ -311,3 +310,35 @@ def test_optimizer_overrides_accept_nested_tables():
     nested = load_scenario(path, {"ocp.optimizer_overrides": tables})
     models = [optimizer_model(s, ocp_spec(s)) for s in (quoted, nested)]
     assert models[0].params == models[1].params != quoted.load_model().params
+
+
+def test_complementarity_form_at_the_models_forces_is_the_model():
+    """The dollies' complementarity form (chs_ocp.ocp.coulomb) at a state of the relaxed 3-MBC
+    train with its dollies sliding (0.05 and -0.1 m/s): with the friction force the model's
+    bristle force and ``v+ - v-`` the model's dolly speed (its guess), the free-body residual
+    vanishes (1e-9, scaled) and the rates are the model's (the bristles held); the seed's
+    formulation, whose friction is inside the chain matrix, is refused."""
+    from pathlib import Path
+
+    from chs_ocp.ocp.coulomb import complementarity_dae
+    from chs_ocp.ocp.problem import OCP
+
+    model = chs.load_model(Path(__file__).resolve().parents[1] / "models" / "chs_3mbc.toml")
+    x = model.initial_state(speed=0.5)
+    x[3 : model.n_plant : 6] = [0.5, 0.45, 0.55]  # different speeds: the dollies slide
+    x[5 : model.n_plant : 6] = [0.02, -0.01, 0.03]
+    u = np.full(model.nu, 0.5)
+    problem = OCP(model, x, u)
+    dae = complementarity_dae(problem, 1e-3)
+    z, a = np.r_[x, u], np.zeros(model.nu)
+    w = dae.guess(z, a)
+    assert np.max(np.abs(np.asarray(dae.alg(z, a, w)))) < 1e-9
+    rates = np.asarray(dae.rhs(z, a, w)).ravel()
+    xdot = np.asarray(model.dynamics()(x, u)).ravel()
+    bristles = slice(model.n_plant + 4 * model.n_mbc, model.nx)
+    np.testing.assert_allclose(rates[: model.n_plant + 4 * model.n_mbc],
+                               xdot[: model.n_plant + 4 * model.n_mbc], atol=1e-9)
+    assert np.all(rates[bristles] == 0.0)
+    assert abs(float(model.outputs()(x=x, u=u)["v_D_2"])) > 1e-3
+    with pytest.raises(ValueError, match="relaxed"):
+        complementarity_dae(OCP(model.seed(), x[: model.n_plant], u), 1e-3)

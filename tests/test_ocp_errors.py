@@ -38,6 +38,7 @@ BAD_VALUES = {
     "solver": "snopt",
     "hessian": "bfgs",
     "warm_start": "lqr",
+    "dolly_friction": '"viscous"',
     # integers: a fraction, a negative, zero
     "intervals": "2.5",
     "degree": "-1",
@@ -52,6 +53,7 @@ BAD_VALUES = {
     "distance": "0",
     "duration": "nan",
     "tol": "0",
+    "complementarity": "0",
     "lookahead": "0.0",
     "s_exit": "-5.0",
     # may be zero, not negative
@@ -110,11 +112,16 @@ def test_bad_ocp_value_names_its_key(key, tmp_path, capsys):
     # the initial track speeds (the train's speed) above the limit: the limit's key, not the
     # OCP's internal field name u0
     ("ocp.track_speed_max=0.3", "ocp.track_speed_max", "track speed limit"),
-], ids=["unknown-key", "dolly-margin-too-large", "unknown-override", "speed-limit-below-start"])
+    # the complementarity form of the dolly friction: only in the DAE form, only with dollies
+    ('ocp.dolly_friction="complementarity"', "ocp.dolly_friction", "implicit = true"),
+    ('ocp.dolly_friction="complementarity" --set ocp.implicit=true', "ocp.dolly_friction",
+     "relaxed model with dollies"),
+], ids=["unknown-key", "dolly-margin-too-large", "unknown-override", "speed-limit-below-start",
+        "complementarity-explicit", "complementarity-one-mbc"])
 def test_other_ocp_errors_name_their_key(item, key, detail, tmp_path, capsys):
     """Errors found after the table's own checks name the offending key too."""
     out = tmp_path / "out"
-    code, err = run_optimize(capsys, TURN, out, item)
+    code, err = run_optimize(capsys, TURN, out, *item.split(" --set "))
     assert code == EXIT_BAD_INPUT
     assert_one_line_naming(err, key)
     assert detail in err

@@ -237,31 +237,29 @@ def test_path_tracking_follows_the_reference_points(tmp_path):
 @pytest.mark.timeout(600)  # 77 s lightly loaded, 112 s under load; 3x on a busy machine
 def test_crosscut_turn_min_time_near_the_documented_optimum(tmp_path):
     """The 3-MBC minimum-time crosscut turn on 20 intervals instead of 40 (same NMPC warm start,
-    implicit collocation, L-BFGS, both re-simulations), with a 0.3 m margin instead of 0.2 m.
+    implicit collocation with the dollies' complementarity form, L-BFGS, the re-simulation).
 
-    - Final time within 1 % of the documented optimum 55.31 s (40 intervals, 0.2 m): the
-      coarser grid's transcription error and the wider margin (measured 55.71 s, +0.7 %).
-    - Clearance 0.3 m at the nodes after the first for every body, active (the optimizer
-      constrains a smooth clearance; at one node MBC 1's exact clearance is 0.275 m, within
-      3 cm), dollies 0.3 m
-      inside their travel at the nodes (the scenario's ``dolly_margin``), every MBC ends on
-      the crosscut straight (0.5 m, 5 deg, :func:`exit_tolerances`), the re-simulation on the
-      nominal model is clear. With the scenario's 0.2 m the nodes, 2.8 s apart, let the
-      open-loop re-simulation on the model file's stiffer dolly rail cut the inner corner
-      (measured -0.06 m; 0.3 m: 0.10 m clear).
+    - Final time within 2 % of the documented optimum 55.47 s (40 intervals): the coarser
+      grid's transcription error and IPOPT's stop at a scaled NLP error of 1e-2 (measured
+      56.04 s, +1.0 %).
+    - Clearance of every body at least 0.2 m at the nodes after the first (the start is
+      given), and the constraint active (0.2 m to 1e-3) for some body (measured: MBC 3 and
+      both pigs; on this grid MBC 1 and 2 keep 0.47 and 0.52 m), dollies 0.3 m inside their
+      travel at the nodes (the scenario's ``dolly_margin``), every MBC ends on the crosscut
+      straight (0.5 m, 5 deg, :func:`exit_tolerances`), the re-simulation on the model file's
+      model is clear (measured 0.12 m).
     """
-    run_script("crosscut_turn_min_time", tmp_path, "--set", "ocp.intervals=20", "--set",
-               "ocp.margin=0.3", "--quiet", timeout=580.0)
+    run_script("crosscut_turn_min_time", tmp_path, "--set", "ocp.intervals=20", "--quiet",
+               timeout=580.0)
     assert_files(tmp_path, *SIMULATION_FILES, *TRAIN_FILES, *OCP_MINE_FILES)
     res = load_result(tmp_path)
     m = res.metrics
-    assert m["final_time_s"] == pytest.approx(55.31, rel=0.01)
+    assert m["final_time_s"] == pytest.approx(55.47, rel=0.02)
     chain = load_model(MODELS / "chs_3mbc.toml")
     scenario = load_scenario(PROBLEMS / "crosscut_turn_min_time.toml")
     nodes = exact_clearances(chain, scenario.mine, res.x[1:])  # the start is given, not bound
-    for name in clearance_names(chain):  # active; the exact clearance within the smooth
-        # one's error at a corner (measured: MBC 1 0.275 m at one node, the others 0.3 m)
-        assert 0.3 - 0.03 <= np.min(nodes[name]) <= 0.3 + 1e-3, name
+    lowest = [float(np.min(nodes[name])) for name in clearance_names(chain)]
+    assert min(lowest) >= 0.2 - 1e-3 and min(lowest) == pytest.approx(0.2, abs=1e-3)
     assert dolly_margin(res, chain) >= 0.3 - 1e-6
     offsets, headings = final_pose_on_exit(res, 3, scenario.mine, 1, 2)
     lateral_tol, heading_tol = exit_tolerances(scenario)

@@ -9,6 +9,9 @@ Schema of ``[ocp]`` (SI units; every key optional unless marked; the defaults ar
     degree = 3                  # collocation: polynomial degree
     implicit = false            # collocation: the chain's free-body equations as constraints
                                 # (DAE form, chs_ocp.ocp.transcription; much cheaper for trains)
+    dolly_friction = "model"    # DAE form: or "complementarity" (the dollies' Coulomb law as
+                                # complementarity constraints, chs_ocp.ocp.coulomb; relaxed)
+    complementarity = 1e-3      # its relaxation (scaled)
     substeps = 20               # multiple shooting: integrator steps per interval
     integrator = "rk"           # multiple shooting: "rk" | "collocation"
     solver = "ipopt"            # or "fatrop"
@@ -76,6 +79,10 @@ class OcpOptions:
         Collocation polynomial degree.
     implicit : bool
         Collocation of the DAE form (the free-body equations as constraints).
+    dolly_friction : {"model", "complementarity"}
+        The dollies' friction in the DAE form (:class:`chs_ocp.ocp.statement.OCP`).
+    complementarity : float
+        Relaxation of the complementarity products (:mod:`chs_ocp.ocp.coulomb`).
     substeps : int
         Multiple shooting: integrator steps per interval.
     integrator : {"rk", "collocation"}
@@ -126,6 +133,11 @@ class OcpOptions:
     degree: int = integer("collocation: polynomial degree", default=3, ge=1, le=9)
     implicit: bool = option("collocation: the chain's free-body equations as constraints "
                             "(DAE form)", default=False)
+    dolly_friction: Literal["model", "complementarity"] = choice(
+        "collocation of the DAE form: the dollies' friction of the model, or the Coulomb law "
+        "as complementarity constraints (relaxed models)", default="model")
+    complementarity: float = quantity("-", "relaxation of the complementarity products (scaled)",
+                                      default=1e-3, gt=0.0, le=1.0, usual=(1e-8, 1e-1))
     substeps: int = integer("multiple shooting: integrator steps per interval", default=20,
                             ge=1, le=1000)
     integrator: Literal["rk", "collocation"] = choice("multiple shooting: the integrator",
@@ -166,6 +178,15 @@ class OcpOptions:
     optimizer_overrides: Overrides = table(
         "dotted model keys of the optimizer's model only (nested tables are flattened)",
         default_factory=dict)
+
+    @model_validator(mode="after")
+    def _complementarity(self) -> Self:
+        if self.dolly_friction == "complementarity" and not (
+                self.transcription == "collocation" and self.implicit):
+            raise RuleError(("dolly_friction", "implicit"),
+                            "dolly_friction = 'complementarity' needs transcription = "
+                            "'collocation' with implicit = true (the DAE form)")
+        return self
 
     @model_validator(mode="after")
     def _grid(self) -> Self:

@@ -18,6 +18,7 @@ import casadi as ca
 import numpy as np
 
 from chs_ocp.config.declare import choice, declared, integer, option, quantity
+from chs_ocp.ocp.coulomb import complementarity_dae
 from chs_ocp.ocp.report import solution_result
 from chs_ocp.ocp.statement import MAX_REACH, OCP
 from chs_ocp.ocp.transcription import Dynamics, MultipleShooting, Transcription
@@ -174,8 +175,14 @@ def solve(
         opti.set_initial(ratio, 1.0)
         opti.subject_to(opti.bounded(*problem.time_bounds, big_t))
 
-    dynamics = Dynamics(problem.augmented_dynamics(),
-                        problem.augmented_dae() if method.needs_dae else None,
+    dae = None
+    if method.needs_dae:
+        dae = (complementarity_dae(problem, problem.complementarity)
+               if problem.dolly_friction == "complementarity" else problem.augmented_dae())
+    elif problem.dolly_friction == "complementarity":
+        raise ValueError("OCP.dolly_friction = 'complementarity' needs the DAE form "
+                         "(DirectCollocation(implicit=True))")
+    dynamics = Dynamics(problem.augmented_dynamics(), dae,
                         np.r_[model.state_scales(), np.ones(nu)])
     opti.set_linear_scale(z, np.tile(dynamics.row_scale(), (1, n + 1)))
     method.add_dynamics(opti, dynamics, z, acc, h)

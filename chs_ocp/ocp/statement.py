@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 import casadi as ca
 import numpy as np
@@ -32,7 +33,7 @@ from chs_ocp.ocp.transcription import SemiExplicitDAE
 from chs_ocp.physics import mbc, smooth
 from chs_ocp.physics.model import Model
 
-__all__ = ["MAX_REACH", "OCP", "Constraint", "Objective", "TrackLimits"]
+__all__ = ["MAX_REACH", "OCP", "Constraint", "Objective", "TrackLimits", "unknown_scales"]
 
 #: Largest lateral offset of a pin in its dolly's frame, as a fraction of the pig length, at
 #: every node (the loop closure has no solution at 1).
@@ -129,6 +130,12 @@ class OCP:
     dolly_margin : float
         Distance every dolly keeps from its travel limits [m] (e.g. the end-zone width: an
         optimum that rides a dolly on a limit stops any re-simulation at the first error).
+    dolly_friction : {"model", "complementarity"}
+        The dollies' friction in the DAE form: the model's own (bristles, or the seed's
+        smoothed sign), or the Coulomb law as complementarity constraints
+        (:mod:`chs_ocp.ocp.coulomb`; relaxed models, implicit collocation).
+    complementarity : float
+        Relaxation ``tau`` of the complementarity products (scaled, :mod:`chs_ocp.ocp.coulomb`).
     """
 
     model: Model
@@ -142,6 +149,8 @@ class OCP:
     terminal: tuple[Constraint, ...] = ()
     dolly_limits: bool = True
     dolly_margin: float = 0.0
+    dolly_friction: Literal["model", "complementarity"] = "model"
+    complementarity: float = 1e-3
 
     def __post_init__(self) -> None:
         nx, nu = self.model.nx, self.model.nu
@@ -162,6 +171,9 @@ class OCP:
         if not 0.0 <= self.dolly_margin < 0.5 * (dolly.travel_max - dolly.travel_min):
             raise ValueError(f"OCP.dolly_margin must be in [0, half the dolly travel), got "
                              f"{self.dolly_margin!r}")
+        if self.dolly_friction not in ("model", "complementarity"):
+            raise ValueError(f"OCP.dolly_friction must be 'model' or 'complementarity', got "
+                             f"{self.dolly_friction!r}")
         lo, hi = self.time_bounds
         if not 0 < lo < hi:
             raise ValueError(f"OCP.time_bounds must satisfy 0 < T_min < T_max, got {lo, hi}")
@@ -192,7 +204,7 @@ class OCP:
         model = self.model
         params, n = model.params, model.n_mbc
         fns = model.functions()
-        scale = _unknown_scales(model)
+        scale = unknown_scales(model)
         z = ca.SX.sym("z", model.nx + model.nu)
         a = ca.SX.sym("a", model.nu)
         w = ca.SX.sym("w", scale.size)
@@ -234,7 +246,7 @@ class OCP:
         )
 
 
-def _unknown_scales(model: Model) -> np.ndarray:
+def unknown_scales(model: Model) -> np.ndarray:
     """Scales of the chain's unknowns (see :meth:`OCP.augmented_dae`)."""
     weight = model.params.mbcs[0].mass * GRAVITY
     per_link = [weight] * 5 + [weight * 1.0]  # [N] and the torque [N m]

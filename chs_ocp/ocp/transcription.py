@@ -43,11 +43,16 @@ class SemiExplicitDAE:
         Residual ``alg(z, a, w)`` (SX), as many rows as ``w``, solvable for ``w``.
     guess : casadi.Function
         ``w = guess(z, a)``: the algebraic variables of a state (initial values).
+    path : (casadi.Function, numpy.ndarray, numpy.ndarray) or None
+        ``(g, lower, upper)``: inequalities ``lower <= g(z, a, w) <= upper`` at every
+        collocation point (e.g. the complementarity of a Coulomb law); ``alg`` may then have
+        fewer rows than ``w``.
     """
 
     rhs: ca.Function
     alg: ca.Function
     guess: ca.Function
+    path: tuple[ca.Function, np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -186,11 +191,16 @@ class DirectCollocation:
             dae = dynamics.dae
             if dae is None:
                 raise ValueError("DirectCollocation(implicit=True) needs the DAE form")
-            wc = opti.variable(dae.alg.size1_out(0), d * n)
+            wc = opti.variable(dae.alg.size1_in(2), d * n)
             a_guess = ca.repmat(opti.debug.value(a, opti.initial()), d, 1).reshape(
                 (a.shape[0], d * n))
             opti.set_initial(wc, dae.guess.map(d * n)(z_guess, a_guess))
             opti.subject_to(dae.alg.map(d * n)(zc, controls, wc) == 0)
+            if dae.path is not None:
+                g, lower, upper = dae.path
+                opti.subject_to(opti.bounded(np.tile(lower[:, None], (1, d * n)),
+                                             g.map(d * n)(zc, controls, wc),
+                                             np.tile(upper[:, None], (1, d * n))))
             rates = dae.rhs.map(d * n)(zc, controls, wc)
         else:
             rates = dynamics.ode.map(d * n)(zc, controls)

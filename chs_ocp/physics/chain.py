@@ -70,6 +70,13 @@ class ChainFunctions:
         ``rates = extra_rates(x, u, r)``: rates of the relaxed formulation's extra states with
         the bristle capacities at ``|N_k| = r_k`` (:mod:`chs_ocp.physics.relaxed`; the
         ``dynamics`` take ``r`` from their own solve); no rows for the seed's formulation.
+    friction_system : casadi.Function
+        Relaxed: ``(A, b) = friction_system(x, u, r, f)``, the chain's system with the dolly
+        friction forces ``f`` given instead of the bristles' (the Coulomb law stated apart,
+        e.g. as complementarity constraints of an optimizer).
+    dollies : casadi.Function
+        ``(v_D, mu_D) = dollies(x)``: every dolly's speed along its MBC [m/s] and friction
+        coefficient with the end zones (sec. 4.4).
     """
 
     dynamics: ca.Function
@@ -77,6 +84,8 @@ class ChainFunctions:
     system: ca.Function
     reach: ca.Function
     extra_rates: ca.Function
+    friction_system: ca.Function
+    dollies: ca.Function
 
 
 def build_chain(params: ModelParams, options: ChainOptions | None = None) -> ChainFunctions:
@@ -92,7 +101,8 @@ def build_chain(params: ModelParams, options: ChainOptions | None = None) -> Cha
     Returns
     -------
     ChainFunctions
-        ``dynamics``, ``outputs``, ``system``, ``reach`` and ``extra_rates``.
+        ``dynamics``, ``outputs``, ``system``, ``reach``, ``extra_rates``,
+        ``friction_system`` and ``dollies``.
     """
     options = options or ChainOptions()
     chain = ChainSystem(params, options)
@@ -117,8 +127,17 @@ def build_chain(params: ModelParams, options: ChainOptions | None = None) -> Cha
     rates = chain.extra_rates(chain.bristles(chain.r)[1]) if chain.relaxed else []
     extra_rates = ca.Function("extra_rates", [x, u, chain.r], [ca.vertcat(*rates)],
                               ["x", "u", "r"], ["rates"])
+    forces = ca.SX.sym("f", chain.n_links)
+    a_f, b_f = (chain.system(ca.DM.zeros(chain.n_links), chain.r, forces) if chain.relaxed
+                else (ca.SX(a.shape[0], a.shape[1]), ca.SX(b.shape[0], 1)))  # seed: not defined
+    friction_system = ca.Function("friction_system", [x, u, chain.r, forces], [a_f, b_f],
+                                  ["x", "u", "r", "f"], ["A", "b"])
+    dollies = ca.Function("dollies", [x], [ca.vertcat(*[lk["v_D"] for lk in chain.links]),
+                                           ca.vertcat(*[lk["mu"] for lk in chain.links])],
+                          ["x"], ["v_D", "mu_D"])
     return ChainFunctions(dynamics=dynamics, outputs=outputs, system=system, reach=reach,
-                          extra_rates=extra_rates)
+                          extra_rates=extra_rates, friction_system=friction_system,
+                          dollies=dollies)
 
 
 def exact_accelerations(system: ca.Function, x, u) -> tuple[np.ndarray, int]:

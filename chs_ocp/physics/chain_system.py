@@ -200,11 +200,12 @@ class ChainSystem:
                  for j, link in enumerate(self.links)]
         return [f for f, _ in pairs], [zdot for _, zdot in pairs]
 
-    def system(self, s, r):
+    def system(self, s, r, forces=None):
         """Assemble ``A w = b`` for the linearization ``|N_k| = s_k N_k + r_k``.
 
         Relaxed: the dolly friction is the bristle force on the right-hand side, with the
-        capacities at ``|N_k| = r_k`` (``s`` unused)."""
+        capacities at ``|N_k| = r_k`` (``s`` unused), or the given ``forces`` (one per dolly:
+        the friction on each MBC along its axis, e.g. an optimizer's variables)."""
         p, n = self.params, self.n
         a = ca.SX(self.size, self.size)
         b = ca.SX(self.size, 1)
@@ -232,7 +233,8 @@ class ChainSystem:
         for j, link in enumerate(self.links):
             self._link_rows(a, b, j, link, s[j], r[j])
         if self.relaxed:
-            for j, force in enumerate(self.bristles(r)[0]):
+            frictions = self.bristles(r)[0] if forces is None else ca.vertsplit(forces)
+            for j, force in enumerate(frictions):
                 theta_b = self.links[j]["theta_b"]
                 if not self.links[j]["tail"]:
                     b[9 * (j + 1)] += force  # on MBC j+1 along its axis

@@ -208,10 +208,15 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     model = optimizer_model(scenario, spec, nominal)
     say = progress or (lambda *args, **kwargs: None)
     say(f"ocp: building {spec.problem} (warm start by {spec.warm_start})")
+    if spec.dolly_friction == "complementarity" and not (model.relaxed and model.params.n_pig):
+        raise scenario.error("ocp.dolly_friction", "'complementarity' needs a relaxed model "
+                             "with dollies ([formulation] name = 'relaxed')")
     try:
         problem, guess = build_problem(scenario, model, spec)
     except ValueError as exc:  # e.g. an initial state beyond the track limits
         raise scenario.error(_scenario_key(str(exc)), str(exc)) from exc
+    problem = dataclasses.replace(problem, dolly_friction=spec.dolly_friction,
+                                  complementarity=spec.complementarity)
     if guess is None and spec.problem != "straight_run":
         say(f"ocp: the {spec.warm_start} warm start is not usable (it stopped or touched a "
             "pillar): a cold start")

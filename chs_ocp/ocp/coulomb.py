@@ -1,0 +1,112 @@
+"""The dollies' Coulomb law as complementarity constraints of the trajectory optimizer.
+
+The relaxed formulation's dolly bristle (:mod:`chs_ocp.physics.relaxed`) is exact Coulomb
+friction within its sliding deflection ``F_c / sigma0`` (6 mm at the model files' rail): a
+few millimetres of relative motion of two MBCs flip the friction force by ``2 F_c``. For a
+simulator that is a well-conditioned state; for an NLP solver it is a nearly discontinuous
+function of the trajectory, and IPOPT stalls on it (``docs/formulation.md``, "The
+optimizer"). :func:`complementarity_dae` states the same law the way optimizers take dry
+friction: per dolly and collocation point the friction force ``f`` and the sliding speeds
+``v+, v- >= 0`` are algebraic variables, with::
+
+    v_D(x) = v+ - v-,    -F_c <= f <= F_c,    F_c = mu(e_D) (|N| + W)
+    v+ (F_c - f) <= tau,  v- (F_c + f) <= tau         (Scholtes' relaxation)
+
+so a sliding dolly (``v+`` or ``v- > 0``) carries ``f = +-F_c`` against its motion and a
+sticking one any force within its capacity - the ``sigma0 -> infinity`` limit of the bristle,
+the exact Coulomb law of sec. 4.3-4.4 that both formulations approximate. ``f`` enters the
+chain's free-body equations as the bristle force does (:attr:`ChainFunctions.friction_system`);
+the bristle states themselves are held (rate 0). ``tau`` is scaled: the products are divided
+by ``0.1 m/s x W`` (``W`` the dolly's own weight, ``(m_D + m_P / 2) g``).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from chs_ocp.config.params import GRAVITY
+from chs_ocp.ocp.statement import OCP, unknown_scales
+from chs_ocp.ocp.transcription import SemiExplicitDAE
+from chs_ocp.physics import mbc, smooth
+
+__all__ = ["SPEED_SCALE", "complementarity_dae"]
+
+SPEED_SCALE = 0.1
+"""Scale of the sliding speeds ``v+, v-`` [m/s] (of the optimizer's variables and of ``tau``)."""
+
+
+def complementarity_dae(problem: OCP, tau: float) -> SemiExplicitDAE:
+    """:meth:`OCP.augmented_dae` with the dollies' Coulomb law as complementarity constraints.
+
+    Parameters
+    ----------
+    problem : OCP
+        A problem on a relaxed model with at least one dolly.
+    tau : float
+        Relaxation of the complementarity products (scaled, see the module docstring), > 0.
+
+    Returns
+    -------
+    SemiExplicitDAE
+        Algebraic variables ``[w; f / W; v+ / 0.1; v- / 0.1]`` (``w`` those of
+        :meth:`OCP.augmented_dae`), the free-body residual and ``v_D = v+ - v-`` as ``alg``,
+        the bounds and products as ``path``.
+
+    Raises
+    ------
+    ValueError
+        A model of the seed's formulation (its friction is inside the chain matrix) or
+        without dollies, or a non-positive ``tau``.
+    """
+    model = problem.model
+    params, n, n_d = model.params, model.n_mbc, model.params.n_pig
+    if not model.relaxed or n_d == 0:
+        raise ValueError("the complementarity form of the dolly friction needs a relaxed model "
+                         "with dollies ([formulation] name = 'relaxed')")
+    if not tau > 0:
+        raise ValueError(f"complementarity relaxation must be > 0, got {tau!r}")
+    fns = model.functions()
+    scale = unknown_scales(model)
+    weight = (params.dolly.mass + 0.5 * params.pig.mass) * GRAVITY
+    z = ca.SX.sym("z", model.nx + model.nu)
+    a = ca.SX.sym("a", model.nu)
+    w = ca.SX.sym("w", scale.size + 3 * n_d)
+    x, vt = z[: model.nx], z[model.nx :]
+    unknowns = w[: scale.size] * scale
+    force = w[scale.size : scale.size + n_d] * weight
+    ahead = w[scale.size + n_d : scale.size + 2 * n_d] * SPEED_SCALE
+    back = w[scale.size + 2 * n_d :] * SPEED_SCALE
+    normal = ca.vertcat(*[unknowns[9 * j + 7] for j in range(n_d)])
+    magnitude = smooth.abs_(normal, params.smoothing.force)
+    lhs, rhs = fns.friction_system(x, vt, magnitude, force)
+    zero = np.zeros(n_d)
+    rows = np.abs(np.array(fns.system(problem.x0, problem.u0, zero, zero)[0]) * scale).max(axis=1)
+    v_d, mu_d = fns.dollies(x)
+    residual = ca.vertcat((ca.mtimes(lhs, unknowns) - rhs) / rows,
+                          (v_d - (ahead - back)) / SPEED_SCALE)
+    rates = []
+    for j in range(n):
+        rates += [*mbc.pose_rates(x[6 * j + 2], x[6 * j + 3 : 6 * j + 6]),
+                  unknowns[9 * j : 9 * j + 3]]
+    contact = fns.extra_rates(x, vt, magnitude)[: 4 * n]  # slips and filters; bristles held
+    zdot = ca.vertcat(*rates, contact, ca.DM.zeros(model.nx - model.n_plant - 4 * n), a)
+    capacity = mu_d * (magnitude + weight)
+    products = SPEED_SCALE * weight
+    path = ca.vertcat(ahead / SPEED_SCALE, back / SPEED_SCALE, (capacity - force) / weight,
+                      (capacity + force) / weight, ahead * (capacity - force) / products,
+                      back * (capacity + force) / products)
+    lower = np.r_[np.zeros(4 * n_d), np.full(2 * n_d, -np.inf)]
+    upper = np.r_[np.full(4 * n_d, np.inf), np.full(2 * n_d, tau)]
+    base = problem.augmented_dae()
+    out = model.outputs()(x=x, u=vt)
+    friction = ca.vertcat(*[out[f"f_D_{k}"] for k in range(2, n_d + 2)])
+    guess = ca.vertcat(base.guess(z, a), friction / weight, ca.fmax(v_d, 0.0) / SPEED_SCALE,
+                       ca.fmax(-v_d, 0.0) / SPEED_SCALE)
+    return SemiExplicitDAE(
+        rhs=ca.Function("ocp_coulomb_rhs", [z, a, w], [zdot], ["z", "a", "w"], ["zdot"]),
+        alg=ca.Function("ocp_coulomb_alg", [z, a, w], [residual], ["z", "a", "w"], ["res"]),
+        guess=ca.Function("ocp_coulomb_guess", [z, a], [guess], ["z", "a"], ["w"]),
+        path=(ca.Function("ocp_coulomb_path", [z, a, w], [path], ["z", "a", "w"], ["g"]),
+              lower, upper),
+    )
