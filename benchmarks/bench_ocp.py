@@ -100,8 +100,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
              "no "
              "ratio to IPOPT here.",
              "crosscut_turn_min_time: 3-MBC train, 10 m openings, collocation of the chain's "
-             "free-body equations (DAE form) on the optimizer model (the relaxed model with a "
-             "25x softer dolly rail); "
+             "free-body equations (DAE form) of the model file's model, the dollies' Coulomb "
+             "law as complementarity constraints; "
              "target <= 30 s with IPOPT on 2 cores (solve: IPOPT alone; the warm start and the "
              "re-simulations come on top)."]
     if kept:

@@ -85,7 +85,15 @@ def optimizer_model(scenario: Scenario, spec: OcpOptions,
 
 
 def build_problem(scenario: Scenario, model: Model, spec: OcpOptions) -> tuple[OCP, Guess | None]:
-    """The OCP of the scenario and its warm start (None for the straight run)."""
+    """The OCP of the scenario (with the table's ``dolly_friction``) and its warm start (None
+    for the straight run)."""
+    problem, guess = _problem_and_guess(scenario, model, spec)
+    return dataclasses.replace(problem, dolly_friction=spec.dolly_friction,
+                               complementarity=spec.complementarity), guess
+
+
+def _problem_and_guess(scenario: Scenario, model: Model,
+                       spec: OcpOptions) -> tuple[OCP, Guess | None]:
     limits = TrackLimits(spec.track_speed_max, spec.track_accel_max)
     if spec.problem == "straight_run":
         return straight_run_problem(model, spec.distance, limits), None
@@ -215,8 +223,6 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
         problem, guess = build_problem(scenario, model, spec)
     except ValueError as exc:  # e.g. an initial state beyond the track limits
         raise scenario.error(_scenario_key(str(exc)), str(exc)) from exc
-    problem = dataclasses.replace(problem, dolly_friction=spec.dolly_friction,
-                                  complementarity=spec.complementarity)
     if guess is None and spec.problem != "straight_run":
         say(f"ocp: the {spec.warm_start} warm start is not usable (it stopped or touched a "
             "pillar): a cold start")
