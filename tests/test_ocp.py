@@ -241,6 +241,7 @@ def test_cli_optimize_writes_results_and_reports_infeasibility(tmp_path, capsys,
                  "--set", "model.formulation.name=seed"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] and summary["kind"] == "ocp"
+    assert summary["metadata"]["model_name"] == MBC.params.name  # the summary's model row
     # the same NLP from the same start, solved by IPOPT to 1e-6: equal far below 1e-6 s
     assert summary["metrics"]["final_time_s"] == pytest.approx(
         straight_runs[44].metrics["final_time_s"], abs=1e-6)

@@ -234,6 +234,7 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     result.metadata["ocp"] = dataclasses.asdict(spec)
     result.metadata["warm_start_used"] = result_warm_start
     result.metadata["model_file"] = str(scenario.model_file)
+    result.metadata["model_name"] = nominal.params.name  # the summary's "model" row
     result.metadata["scenario"] = scenario.to_dict()
     say(f"ocp: {result.message} (T = {result.metrics['final_time_s']:.2f} s, "
         f"{result.stats['iterations']} iterations, {result.stats['solve_time_s']:.1f} s)")
