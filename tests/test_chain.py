@@ -90,16 +90,23 @@ def invariants(model, res):
     return np.array(energy), np.array(momentum), np.array(angular)
 
 
+def perturbed_start(model, dvx) -> np.ndarray:
+    """The straight train at 0.5 m/s with the MBCs' ``v_x`` changed by ``dvx`` (3,) and fixed
+    small ``v_y``, ``omega`` perturbations; the contact states at their fixed point."""
+    plant = model.initial_state(speed=0.5)[: model.n_plant]
+    plant[3::6] += dvx
+    plant[4::6] += [0.005, -0.01, 0.008]
+    plant[5::6] += [0.01, -0.008, 0.005]
+    return model.extend(plant, np.zeros(model.nu))
+
+
 @pytest.mark.parametrize("formulation", FORMULATIONS)
 def test_frictionless_chain_conserves_energy_and_momenta(formulation):
     """c = phi = mu = 0: kinetic energy (incl. pigs, dollies), linear and angular momentum."""
     model = chs.load_model("models/frictionless_3mbc.toml",
                            overrides={"formulation.name": formulation})
-    plant = model.initial_state(speed=0.5)[: model.n_plant]
-    plant[3::6] += [0.01, -0.01, 0.005]  # small enough that no dolly reaches a travel limit
-    plant[4::6] += [0.005, -0.01, 0.008]
-    plant[5::6] += [0.01, -0.008, 0.005]
-    x0 = model.extend(plant, np.zeros(model.nu))
+    # small enough that no dolly reaches a travel limit
+    x0 = perturbed_start(model, [0.01, -0.01, 0.005])
     res = chs.simulate(model, x0, np.zeros(6), 30.0, dt=0.1, options=TIGHT)
     assert res.success, res.message
     energy, momentum, angular = invariants(model, res)
@@ -350,11 +357,7 @@ def test_relaxed_dolly_bristles_are_passive_and_internal():
     model = chs.load_model("models/frictionless_3mbc.toml",
                            overrides={"dolly.friction": 0.1, "dolly.end_zone_friction": 2.0})
     assert model.relaxed
-    plant = model.initial_state(speed=0.5)[: model.n_plant]
-    plant[3::6] += [0.05, -0.05, 0.03]
-    plant[4::6] += [0.005, -0.01, 0.008]
-    plant[5::6] += [0.01, -0.008, 0.005]
-    x0 = model.extend(plant, np.zeros(model.nu))
+    x0 = perturbed_start(model, [0.05, -0.05, 0.03])
     res = chs.simulate(model, x0, np.zeros(6), 20.0, dt=0.05, options=TIGHT)
     assert res.success, res.message
     kinetic, momentum, angular = invariants(model, res)

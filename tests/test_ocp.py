@@ -329,8 +329,8 @@ def test_complementarity_form_at_the_models_forces_is_the_model():
     x[3 : model.n_plant : 6] = [0.5, 0.45, 0.55]  # different speeds: the dollies slide
     x[5 : model.n_plant : 6] = [0.02, -0.01, 0.03]
     u = np.full(model.nu, 0.5)
-    problem = OCP(model, x, u)
-    dae = complementarity_dae(problem, 1e-3)
+    problem = OCP(model, x, u, dolly_friction="complementarity")
+    dae = complementarity_dae(problem)
     z, a = np.r_[x, u], np.zeros(model.nu)
     w = dae.guess(z, a)
     assert np.max(np.abs(np.asarray(dae.alg(z, a, w)))) < 1e-9
@@ -342,4 +342,4 @@ def test_complementarity_form_at_the_models_forces_is_the_model():
     assert np.all(rates[bristles] == 0.0)
     assert abs(float(model.outputs()(x=x, u=u)["v_D_2"])) > 1e-3
     with pytest.raises(ValueError, match="relaxed"):
-        complementarity_dae(OCP(model.seed(), x[: model.n_plant], u), 1e-3)
+        OCP(model.seed(), x[: model.n_plant], u, dolly_friction="complementarity")

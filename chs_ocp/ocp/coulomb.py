@@ -28,7 +28,7 @@ import numpy as np
 from chs_ocp.config.params import GRAVITY
 from chs_ocp.ocp.statement import OCP, unknown_scales
 from chs_ocp.ocp.transcription import SemiExplicitDAE
-from chs_ocp.physics import mbc, smooth
+from chs_ocp.physics import smooth
 
 __all__ = ["SPEED_SCALE", "complementarity_dae"]
 
@@ -36,69 +36,55 @@ SPEED_SCALE = 0.1
 """Scale of the sliding speeds ``v+, v-`` [m/s] (of the optimizer's variables and of ``tau``)."""
 
 
-def complementarity_dae(problem: OCP, tau: float) -> SemiExplicitDAE:
+def complementarity_dae(problem: OCP) -> SemiExplicitDAE:
     """:meth:`OCP.augmented_dae` with the dollies' Coulomb law as complementarity constraints.
 
     Parameters
     ----------
     problem : OCP
-        A problem on a relaxed model with at least one dolly.
-    tau : float
-        Relaxation of the complementarity products (scaled, see the module docstring), > 0.
+        With ``dolly_friction = "complementarity"`` (a relaxed model with dollies, checked by
+        :class:`OCP`) and its relaxation ``complementarity`` (``tau``, scaled, see the module
+        docstring).
 
     Returns
     -------
     SemiExplicitDAE
         Algebraic variables ``[w; f / W; v+ / 0.1; v- / 0.1]`` (``w`` those of
         :meth:`OCP.augmented_dae`), the free-body residual and ``v_D = v+ - v-`` as ``alg``,
-        the bounds and products as ``path``.
-
-    Raises
-    ------
-    ValueError
-        A model of the seed's formulation (its friction is inside the chain matrix) or
-        without dollies, or a non-positive ``tau``.
+        the bounds and products as ``path``; the rates those of :meth:`OCP.augmented_dae`
+        with the bristles held.
     """
     model = problem.model
-    params, n, n_d = model.params, model.n_mbc, model.params.n_pig
-    if not model.relaxed or n_d == 0:
-        raise ValueError("the complementarity form of the dolly friction needs a relaxed model "
-                         "with dollies ([formulation] name = 'relaxed')")
-    if not tau > 0:
-        raise ValueError(f"complementarity relaxation must be > 0, got {tau!r}")
+    params, n_d = model.params, model.params.n_pig
     fns = model.functions()
+    base = problem.augmented_dae()
+    n_w = base.guess.size1_out(0)
     scale = unknown_scales(model)
     weight = (params.dolly.mass + 0.5 * params.pig.mass) * GRAVITY
     z = ca.SX.sym("z", model.nx + model.nu)
     a = ca.SX.sym("a", model.nu)
-    w = ca.SX.sym("w", scale.size + 3 * n_d)
+    w = ca.SX.sym("w", n_w + 3 * n_d)
     x, vt = z[: model.nx], z[model.nx :]
-    unknowns = w[: scale.size] * scale
-    force = w[scale.size : scale.size + n_d] * weight
-    ahead = w[scale.size + n_d : scale.size + 2 * n_d] * SPEED_SCALE
-    back = w[scale.size + 2 * n_d :] * SPEED_SCALE
+    unknowns = w[:n_w] * scale
+    force = w[n_w : n_w + n_d] * weight
+    ahead = w[n_w + n_d : n_w + 2 * n_d] * SPEED_SCALE
+    back = w[n_w + 2 * n_d :] * SPEED_SCALE
     normal = ca.vertcat(*[unknowns[9 * j + 7] for j in range(n_d)])
     magnitude = smooth.abs_(normal, params.smoothing.force)
     lhs, rhs = fns.friction_system(x, vt, magnitude, force)
-    zero = np.zeros(n_d)
-    rows = np.abs(np.array(fns.system(problem.x0, problem.u0, zero, zero)[0]) * scale).max(axis=1)
     v_d, mu_d = fns.dollies(x)
-    residual = ca.vertcat((ca.mtimes(lhs, unknowns) - rhs) / rows,
+    residual = ca.vertcat((ca.mtimes(lhs, unknowns) - rhs) / problem.residual_rows(),
                           (v_d - (ahead - back)) / SPEED_SCALE)
-    rates = []
-    for j in range(n):
-        rates += [*mbc.pose_rates(x[6 * j + 2], x[6 * j + 3 : 6 * j + 6]),
-                  unknowns[9 * j : 9 * j + 3]]
-    contact = fns.extra_rates(x, vt, magnitude)[: 4 * n]  # slips and filters; bristles held
-    zdot = ca.vertcat(*rates, contact, ca.DM.zeros(model.nx - model.n_plant - 4 * n), a)
+    held = np.ones(model.nx + model.nu)  # the bristles: the last extra states
+    held[model.n_plant + 4 * model.n_mbc : model.nx] = 0.0
+    zdot = base.rhs(z, a, w[:n_w]) * held
     capacity = mu_d * (magnitude + weight)
     products = SPEED_SCALE * weight
     path = ca.vertcat(ahead / SPEED_SCALE, back / SPEED_SCALE, (capacity - force) / weight,
                       (capacity + force) / weight, ahead * (capacity - force) / products,
                       back * (capacity + force) / products)
     lower = np.r_[np.zeros(4 * n_d), np.full(2 * n_d, -np.inf)]
-    upper = np.r_[np.full(4 * n_d, np.inf), np.full(2 * n_d, tau)]
-    base = problem.augmented_dae()
+    upper = np.r_[np.full(4 * n_d, np.inf), np.full(2 * n_d, problem.complementarity)]
     out = model.outputs()(x=x, u=vt)
     friction = ca.vertcat(*[out[f"f_D_{k}"] for k in range(2, n_d + 2)])
     guess = ca.vertcat(base.guess(z, a), friction / weight, ca.fmax(v_d, 0.0) / SPEED_SCALE,

@@ -177,8 +177,8 @@ def solve(
 
     dae = None
     if method.needs_dae:
-        dae = (complementarity_dae(problem, problem.complementarity)
-               if problem.dolly_friction == "complementarity" else problem.augmented_dae())
+        dae = (complementarity_dae(problem) if problem.dolly_friction == "complementarity"
+               else problem.augmented_dae())
     elif problem.dolly_friction == "complementarity":
         raise ValueError("OCP.dolly_friction = 'complementarity' needs the DAE form "
                          "(DirectCollocation(implicit=True))")

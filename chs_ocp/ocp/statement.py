@@ -174,6 +174,12 @@ class OCP:
         if self.dolly_friction not in ("model", "complementarity"):
             raise ValueError(f"OCP.dolly_friction must be 'model' or 'complementarity', got "
                              f"{self.dolly_friction!r}")
+        if self.dolly_friction == "complementarity" and not (
+                self.model.relaxed and self.model.params.n_pig):
+            raise ValueError("OCP.dolly_friction 'complementarity' needs a relaxed model with "
+                             "dollies ([formulation] name = 'relaxed')")
+        if not self.complementarity > 0:
+            raise ValueError(f"OCP.complementarity must be > 0, got {self.complementarity!r}")
         lo, hi = self.time_bounds
         if not 0 < lo < hi:
             raise ValueError(f"OCP.time_bounds must satisfy 0 < T_min < T_max, got {lo, hi}")
@@ -217,9 +223,7 @@ class OCP:
         else:
             slope = smooth.abs_slope(normal, eps)
             lhs, rhs = fns.system(x, vt, slope, smooth.abs_(normal, eps) - slope * normal)
-        zero = np.zeros(params.n_pig)
-        rows = np.abs(np.array(fns.system(self.x0, self.u0, zero, zero)[0]) * scale).max(axis=1)
-        residual = (ca.mtimes(lhs, unknowns) - rhs) / rows
+        residual = (ca.mtimes(lhs, unknowns) - rhs) / self.residual_rows()
         rates = []
         for j in range(n):
             rates += [*mbc.pose_rates(x[6 * j + 2], x[6 * j + 3 : 6 * j + 6]),
@@ -244,6 +248,15 @@ class OCP:
             guess=ca.Function("ocp_dae_guess", [z, a], [ca.vertcat(*parts) / scale],
                               ["z", "a"], ["w"]),
         )
+
+
+    def residual_rows(self) -> np.ndarray:
+        """Largest coefficient of every row of the chain's system at the initial state, in the
+        scaled unknowns (:func:`unknown_scales`): the rows of the DAE residual are divided by
+        it."""
+        fns, scale = self.model.functions(), unknown_scales(self.model)
+        zero = np.zeros(self.model.params.n_pig)
+        return np.abs(np.array(fns.system(self.x0, self.u0, zero, zero)[0]) * scale).max(axis=1)
 
 
 def unknown_scales(model: Model) -> np.ndarray:

@@ -85,18 +85,13 @@ def optimizer_model(scenario: Scenario, spec: OcpOptions,
 
 
 def build_problem(scenario: Scenario, model: Model, spec: OcpOptions) -> tuple[OCP, Guess | None]:
-    """The OCP of the scenario (with the table's ``dolly_friction``) and its warm start (None
-    for the straight run)."""
-    problem, guess = _problem_and_guess(scenario, model, spec)
-    return dataclasses.replace(problem, dolly_friction=spec.dolly_friction,
-                               complementarity=spec.complementarity), guess
-
-
-def _problem_and_guess(scenario: Scenario, model: Model,
-                       spec: OcpOptions) -> tuple[OCP, Guess | None]:
+    """The OCP of the scenario (with the table's ``dolly_friction``, checked before the warm
+    start) and its warm start (None for the straight run)."""
     limits = TrackLimits(spec.track_speed_max, spec.track_accel_max)
+    friction = {"dolly_friction": spec.dolly_friction, "complementarity": spec.complementarity}
     if spec.problem == "straight_run":
-        return straight_run_problem(model, spec.distance, limits), None
+        return dataclasses.replace(straight_run_problem(model, spec.distance, limits),
+                                   **friction), None
     path = scenario.path
     if path is None:
         raise scenario.error("path", f"problem = {spec.problem!r} needs a [path] table")
@@ -114,6 +109,7 @@ def _problem_and_guess(scenario: Scenario, model: Model,
         problem = tracking_problem(model, path, x0, u0, limits, spec.speed, spec.duration,
                                    spec.intervals, dolly_margin=spec.dolly_margin)
         horizon = spec.duration
+    problem = dataclasses.replace(problem, **friction)
     dt = min(0.25, horizon / spec.intervals)
     if spec.warm_start == "nmpc":
         guess = _nmpc_warm_start(scenario, model, spec, x0, horizon, dt)
@@ -216,9 +212,6 @@ def run_ocp(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     model = optimizer_model(scenario, spec, nominal)
     say = progress or (lambda *args, **kwargs: None)
     say(f"ocp: building {spec.problem} (warm start by {spec.warm_start})")
-    if spec.dolly_friction == "complementarity" and not (model.relaxed and model.params.n_pig):
-        raise scenario.error("ocp.dolly_friction", "'complementarity' needs a relaxed model "
-                             "with dollies ([formulation] name = 'relaxed')")
     try:
         problem, guess = build_problem(scenario, model, spec)
     except ValueError as exc:  # e.g. an initial state beyond the track limits
