@@ -28,9 +28,9 @@ import casadi as ca
 import numpy as np
 
 from chs_ocp.config.declare import declared, quantity
-from chs_ocp.config.params import GRAVITY, SPEED_MAX
+from chs_ocp.config.params import SPEED_MAX
 from chs_ocp.ocp.transcription import SemiExplicitDAE
-from chs_ocp.physics import mbc, smooth
+from chs_ocp.physics.free_body import free_body_dae, residual_rows, unknown_scales
 from chs_ocp.physics.model import Model
 
 __all__ = ["MAX_REACH", "OCP", "Constraint", "Objective", "TrackLimits", "unknown_scales"]
@@ -208,64 +208,22 @@ class OCP:
         its ``dolly_residual`` output).
         """
         model = self.model
-        params, n = model.params, model.n_mbc
-        fns = model.functions()
-        scale = unknown_scales(model)
+        base = free_body_dae(model, self.residual_rows())
         z = ca.SX.sym("z", model.nx + model.nu)
         a = ca.SX.sym("a", model.nu)
-        w = ca.SX.sym("w", scale.size)
+        w = ca.SX.sym("w", base.guess.size1_out(0))
         x, vt = z[: model.nx], z[model.nx :]
-        unknowns = w * scale
-        normal = ca.vertcat(*[unknowns[9 * j + 7] for j in range(params.n_pig)])
-        eps = 0.0 if model.options.exact else params.smoothing.force
-        if model.relaxed:  # the bristle capacities take |N| itself; the matrix has no friction
-            lhs, rhs = fns.system(x, vt, ca.DM.zeros(normal.numel()), smooth.abs_(normal, eps))
-        else:
-            slope = smooth.abs_slope(normal, eps)
-            lhs, rhs = fns.system(x, vt, slope, smooth.abs_(normal, eps) - slope * normal)
-        residual = (ca.mtimes(lhs, unknowns) - rhs) / self.residual_rows()
-        rates = []
-        for j in range(n):
-            rates += [*mbc.pose_rates(x[6 * j + 2], x[6 * j + 3 : 6 * j + 6]),
-                      unknowns[9 * j : 9 * j + 3]]
-        extra = fns.extra_rates(x, vt, smooth.abs_(normal, eps))  # relaxed, at the unknown N
-        zdot = ca.vertcat(*rates, extra, a)
-        xdot = model.dynamics()(x, vt)
-        out = model.outputs()(x=x, u=vt)
-        parts = []
-        for j in range(n):
-            parts.append(xdot[6 * j + 3 : 6 * j + 6])
-            if j < params.n_pig:
-                pig, dolly = j + 1, j + 2
-                parts += [out[f"{name}_{pig}"] for name in ("F_PM_x", "F_PM_y", "F_DP_x",
-                                                             "F_DP_y")]
-                parts.append(out[f"N_{dolly}"])
-                if f"T_{dolly}" in out:
-                    parts.append(out[f"T_{dolly}"])
         return SemiExplicitDAE(
-            rhs=ca.Function("ocp_dae_rhs", [z, a, w], [zdot], ["z", "a", "w"], ["zdot"]),
-            alg=ca.Function("ocp_dae_alg", [z, a, w], [residual], ["z", "a", "w"], ["res"]),
-            guess=ca.Function("ocp_dae_guess", [z, a], [ca.vertcat(*parts) / scale],
-                              ["z", "a"], ["w"]),
+            rhs=ca.Function("ocp_dae_rhs", [z, a, w], [ca.vertcat(base.rhs(x, vt, w), a)],
+                            ["z", "a", "w"], ["zdot"]),
+            alg=ca.Function("ocp_dae_alg", [z, a, w], [base.alg(x, vt, w)], ["z", "a", "w"],
+                            ["res"]),
+            guess=ca.Function("ocp_dae_guess", [z, a], [base.guess(x, vt)], ["z", "a"],
+                              ["w"]),
         )
-
 
     def residual_rows(self) -> np.ndarray:
         """Largest coefficient of every row of the chain's system at the initial state, in the
-        scaled unknowns (:func:`unknown_scales`): the rows of the DAE residual are divided by
-        it."""
-        fns, scale = self.model.functions(), unknown_scales(self.model)
-        zero = np.zeros(self.model.params.n_pig)
-        return np.abs(np.array(fns.system(self.x0, self.u0, zero, zero)[0]) * scale).max(axis=1)
-
-
-def unknown_scales(model: Model) -> np.ndarray:
-    """Scales of the chain's unknowns (see :meth:`OCP.augmented_dae`)."""
-    weight = model.params.mbcs[0].mass * GRAVITY
-    per_link = [weight] * 5 + [weight * 1.0]  # [N] and the torque [N m]
-    scales = []
-    for j in range(model.n_mbc):
-        scales += [1.0, 1.0, 1.0]
-        if j < model.params.n_pig:
-            scales += per_link if j < model.n_mbc - 1 else per_link[:5]  # the tail: no T
-    return np.array(scales)
+        scaled unknowns (:func:`chs_ocp.physics.free_body.residual_rows`): the rows of the DAE
+        residual are divided by it."""
+        return residual_rows(self.model, self.x0, self.u0)
