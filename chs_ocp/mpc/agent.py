@@ -2,7 +2,7 @@
 
 Centralized, the controller has one agent; decentralized, one per MBC. Every period an agent
 shifts its plan by the periods since it was made (the last row repeated), re-anchors the poses
-at the measured state and rolls the tail out through the prediction kinematics
+at the measured state and rolls the tail out through the prediction (kinematics or dynamics)
 (:meth:`Agent.guess`); after a fresh plan its multipliers are shifted one node on as well
 (:meth:`Agent.warm_start`).
 """
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from chs_ocp.mpc.program import NlpLayout
+from chs_ocp.mpc.program import NlpLayout, Prediction
 
 __all__ = ["Agent"]
 
@@ -32,11 +32,12 @@ class Agent:
     """
 
     layout: NlpLayout
-    rollout: object
+    prediction: Prediction
     cols_q: np.ndarray
     cols_u: np.ndarray
     plan_q: np.ndarray | None = None
     plan_u: np.ndarray | None = None
+    plan_c: np.ndarray | None = None
     plan_slack: np.ndarray | None = None
     lam_x: np.ndarray | None = None
     lam_g: np.ndarray | None = None
@@ -44,35 +45,46 @@ class Agent:
 
     def forget(self) -> None:
         """Drop the plan and the multipliers (a new run)."""
-        self.plan_q = self.plan_u = self.plan_slack = self.lam_x = self.lam_g = None
+        self.plan_q = self.plan_u = self.plan_c = self.plan_slack = None
+        self.lam_x = self.lam_g = None
         self.age = 0
 
-    def guess(self, q: np.ndarray, u_ff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Its plan advanced to now (poses re-anchored at ``q``, the tail rolled out) or the
-        feed-forward rolled out: poses (K+1, 3F), inputs (K, 2F)."""
+    def guess(self, q: np.ndarray, u_ff: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                             np.ndarray]:
+        """Its plan advanced to now (node states re-anchored at ``q``, the tail rolled out) or
+        the feed-forward rolled out: node states (K+1, n_state), inputs (K, 2F) and the
+        stages' extra variables (K, n_extra)."""
+        predict = self.prediction
         if self.plan_q is None:
             u = u_ff
-            poses = np.empty((len(u) + 1, q.size))
-            poses[0], first = q, 1
+            states = np.empty((len(u) + 1, q.size))
+            states[0], first = q, 1
+            extra = np.empty((len(u), predict.n_extra))
         else:
             shift = self.age + 1
             u = _advance(self.plan_u, shift)
-            poses = _advance(self.plan_q, shift)
-            poses[0], first = q, max(1, len(poses) - shift)
-        for k in range(first, len(poses)):
-            poses[k] = np.asarray(self.rollout(poses[k - 1], u[k - 1])).ravel()
-        return poses, u
+            states = _advance(self.plan_q, shift)
+            extra = _advance(self.plan_c, shift)
+            states[0], first = q, max(1, len(states) - shift)
+        for k in range(first, len(states)):
+            states[k] = predict.rollout(states[k - 1], u[k - 1])
+        for k in range(first - 1, len(u)):  # the stages rolled out
+            extra[k] = predict.extra_guess(states[k], u[k], states[k + 1])
+        return states, u, extra
 
-    def warm_start(self, guess_q: np.ndarray, guess_u: np.ndarray) -> dict:
-        """Primal (and, after a fresh plan, dual) warm start of the program."""
+    def warm_start(self, guess_q: np.ndarray, guess_u: np.ndarray, guess_c: np.ndarray,
+                   u_prev: np.ndarray) -> dict:
+        """Primal (and, after a fresh plan, dual) warm start of the program (``u_prev``: the
+        input applied last)."""
         layout = self.layout
         slack = (np.zeros(layout.variables.shapes["slack"]) if self.plan_slack is None
                  else _advance(self.plan_slack, self.age + 1))
-        start = {"x0": layout.variables.pack(q=guess_q, u=guess_u, slack=slack),
+        start = {"x0": layout.variables.pack(q=guess_q, v=np.vstack([u_prev, guess_u]),
+                                             u=guess_u, c=guess_c, slack=slack),
                  "lam_x0": None, "lam_g0": None}
         if self.lam_x is not None and self.age == 0:  # multipliers one node on
             lam = self.lam_x.copy()
-            for name in ("q", "u", "slack"):
+            for name in ("q", "v", "u", "c", "slack"):
                 view = layout.variables.view(lam, name)
                 view[...] = _advance(view, 1)
             start.update(lam_x0=lam, lam_g0=self.lam_g[layout.g_shift])

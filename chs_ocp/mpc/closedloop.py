@@ -20,6 +20,7 @@ from chs_ocp.control.pathfollow import run_closed_loop
 from chs_ocp.mine.clearance import exact_clearances
 from chs_ocp.mine.layout import MineLayout
 from chs_ocp.mpc.controller import NMPC
+from chs_ocp.mpc.limits import active_limits
 from chs_ocp.physics.model import Model
 from chs_ocp.sim.results import Result
 
@@ -152,7 +153,9 @@ def run_nmpc(
         2 stop); metrics of :func:`chs_ocp.control.pathfollow.path_metrics` plus
         ``control_period_s``, ``solve_time_s`` (``median``, ``p95``, ``max``, ``mean``),
         ``iterations``, ``fallbacks``, ``fallback_kinds``, ``max_slack_m``, ``build_time_s``,
-        ``final_progress_m`` per MBC, ``route_completed``. ``success``: the run completed,
+        ``final_progress_m`` per MBC, ``route_completed``, ``limits``
+        (:func:`chs_ocp.mpc.limits.active_limits`) and ``time_at_<limit>_limit_s`` for each
+        of them. ``success``: the run completed,
         the route too, no body touched a pillar and every dolly stayed within its travel.
     """
     sensor = NoisySensor(controller, NoiseSpec() if noise is None else noise)
@@ -179,7 +182,10 @@ def run_nmpc(
     final = np.array([result.outputs[f"s_{i + 1}"][-1] for i in range(plant.n_mbc)])
     completed = bool(stop is not None and np.all(final >= stop - route_tolerance))
     margin = metrics.get("min_dolly_margin_m")
+    limits = active_limits(plant, result, controller.options)
     metrics.update({
+        "limits": limits,
+        **{f"time_at_{name}_limit_s": entry["time_s"] for name, entry in limits.items()},
         "control_period_s": period,
         "final_progress_m": final.tolist(),
         "route_completed": completed,
@@ -202,7 +208,11 @@ def _why(metrics: dict) -> str:
     """A short reason for an unsuccessful run that completed its time."""
     reasons = []
     if not metrics["route_completed"]:
-        reasons.append("the route was not completed in time")
+        active = [f"{name.replace('_', ' ')} {entry['time_s']:.0f} s ({entry['signal']})"
+                  for name, entry in metrics.get("limits", {}).items()
+                  if name != "dolly_end_zone" and entry["time_s"] > 0]
+        reasons.append("the route was not completed in time" + (
+            f"; limits active: {', '.join(active)}" if active else ""))
     if metrics.get("min_clearance_m", 0.0) < 0.0:
         reasons.append(f"a body touched a pillar (clearance {metrics['min_clearance_m']:.3f} m)")
     margin = metrics.get("min_dolly_margin_m")

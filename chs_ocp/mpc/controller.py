@@ -53,12 +53,7 @@ from chs_ocp.mine.clearance import obstacles_near
 from chs_ocp.mine.layout import MineLayout
 from chs_ocp.mine.path import Path
 from chs_ocp.mpc.agent import Agent
-from chs_ocp.mpc.kinematic_model import (
-    KinematicParams,
-    geometry_function,
-    identify_kinematics,
-    kinematic_step,
-)
+from chs_ocp.mpc.kinematic_model import KinematicParams, geometry_function, identify_kinematics
 from chs_ocp.mpc.options import (
     MPCOptions,
     MPCStructure,
@@ -67,19 +62,26 @@ from chs_ocp.mpc.options import (
     compile_options,
     solver_options,
 )
-from chs_ocp.mpc.program import NlpLayout, build_nlp
+from chs_ocp.mpc.prediction import DynamicPrediction, KinematicPrediction
+from chs_ocp.mpc.program import NlpLayout, Prediction, build_nlp
 from chs_ocp.mpc.separation import obstacle, separating_planes
 from chs_ocp.physics.model import Model
 from chs_ocp.sim.codegen import CompileError, compiled_nlpsol
 from chs_ocp.sim.interrupt import InterruptWatch
 
 __all__ = [
+    "FIRST_PLAN_SOLVES",
     "NMPC",
     "MPCOptions",
     "MPCStructure",
     "StepRecord",
     "separating_planes",
 ]
+
+
+FIRST_PLAN_SOLVES = 4
+"""Solves (each of ``max_iter`` iterations, warm started by the last) allowed for an agent's
+first plan, which has no previous plan to start from."""
 
 
 class NMPC:
@@ -157,26 +159,35 @@ class NMPC:
         start = time.perf_counter()
         plugin, solver_opts = solver_options(opts)
         compiled = compile_options(opts.compile)
-        self._agents = [
-            Agent(self._build(free, plugin, solver_opts, compiled, dolly_margin),
-                   kinematic_step(kin.subset(free), opts.period),
-                   np.concatenate([np.arange(3 * i, 3 * i + 3) for i in free]),
-                   np.concatenate([np.arange(2 * i, 2 * i + 2) for i in free]))
-            for free in groups]
+        self._agents = []
+        for free in groups:
+            prediction = self._prediction(free)
+            self._agents.append(Agent(
+                self._build(prediction, free, plugin, solver_opts, compiled, dolly_margin),
+                prediction, np.concatenate([np.arange(3 * i, 3 * i + 3) for i in free]),
+                np.concatenate([np.arange(2 * i, 2 * i + 2) for i in free])))
         self.build_time_s = time.perf_counter() - start
         self._geometry = geometry_function(model).map(opts.horizon + 1)
         self.reset()
 
-    def _build(self, free, plugin, solver_opts, compiled, dolly_margin) -> NlpLayout:
+    def _prediction(self, free: tuple[int, ...]) -> Prediction:
+        opts = self.options
+        if opts.prediction == "dynamic":
+            return DynamicPrediction(self.model, opts.period, opts.collocation_degree,
+                                     opts.traction_limit, opts.pin_force_max)
+        return KinematicPrediction(self.kinematics, free, opts.period)
+
+    def _build(self, prediction, free, plugin, solver_opts, compiled,
+               dolly_margin) -> NlpLayout:
         opts = self.options
         kwargs = dict(period=opts.period, horizon=opts.horizon, n_planes=opts.n_planes,
                       track_speed_max=opts.track_speed_max,
                       track_accel_max=opts.track_accel_max, margin=opts.margin,
                       dolly_margin=dolly_margin, weights=opts.weights, soft=opts.soft,
-                      solver=plugin)
+                      solver=plugin, hessian=opts.hessian_approximation())
         if compiled:
             try:
-                return build_nlp(self.model, self.kinematics, free, solver_options=solver_opts,
+                return build_nlp(self.model, prediction, free, solver_options=solver_opts,
                                  nlpsol=functools.partial(compiled_nlpsol, **compiled),
                                  **kwargs)
             except CompileError as exc:
@@ -184,8 +195,7 @@ class NMPC:
                     raise
                 warnings.warn(f"NMPC: compilation failed ({exc}); running in CasADi's "
                               "virtual machine", RuntimeWarning, stacklevel=3)
-        return build_nlp(self.model, self.kinematics, free, solver_options=solver_opts,
-                         **kwargs)
+        return build_nlp(self.model, prediction, free, solver_options=solver_opts, **kwargs)
 
     # ------------------------------------------------------------------ state of the loop
     def reset(self) -> None:
@@ -233,41 +243,51 @@ class NMPC:
     def _prepare(self, x: np.ndarray):
         """Reference, warm starts and separating lines of this period."""
         opts = self.options
-        q = x.reshape(self.model.n_mbc, 6)[:, :3].ravel()
+        q = x[: 6 * self.model.n_mbc].reshape(self.model.n_mbc, 6)[:, :3].ravel()
         ref, u_ff = self._reference(q)
         guess_q = np.empty((opts.horizon + 1, q.size))
-        guess_u = np.empty_like(u_ff)
+        starts = []
         for agent in self._agents:
-            guess_q[:, agent.cols_q], guess_u[:, agent.cols_u] = agent.guess(
-                q[agent.cols_q], u_ff[:, agent.cols_u])
+            states, u, extra = agent.guess(agent.prediction.measured(x), u_ff[:, agent.cols_u])
+            guess_q[:, agent.cols_q] = agent.prediction.poses(states)
+            starts.append((states, u, extra))
         corners = np.asarray(self._geometry(guess_q.T)[1])  # (B, 8 (K+1))
         bodies = corners.shape[0]
         corners = corners.reshape(bodies, opts.horizon + 1, 4, 2).transpose(1, 0, 2, 3)
         planes, _ = separating_planes(corners, self.obstacles, opts.n_planes)
-        return ref, u_ff, guess_q, guess_u, planes
+        return ref, u_ff, guess_q, starts, planes
 
-    def _solve(self, agent: Agent, prepared) -> tuple[bool, str, dict | None, int]:
+    def _solve(self, agent: Agent, prepared, start) -> tuple[bool, str, dict | None, int]:
         """Solve one agent's program: (accepted, status, solution, iterations)."""
-        ref, u_ff, guess_q, guess_u, planes = prepared
-        layout, cols_q, cols_u = agent.layout, agent.cols_q, agent.cols_u
+        ref, u_ff, guess_q, _, planes = prepared
+        layout, cols_u = agent.layout, agent.cols_u
         free = list(layout.free)
-        p = layout.parameters.pack(poses=guess_q, u_prev=self._u_applied[cols_u],
-                                   ref=ref[:, free], u_ff=u_ff[:, cols_u],
-                                   planes=planes[:, list(layout.bodies)])
-        start = agent.warm_start(guess_q[:, cols_q], guess_u[:, cols_u])
-        with InterruptWatch() as interrupt:
-            try:
-                sol = layout.solver(start["x0"], p, layout.lbx, layout.ubx, layout.lbg,
-                                    layout.ubg, start["lam_x0"], start["lam_g0"])
-            except RuntimeError:
-                if not interrupt.seen:
-                    raise
-        if interrupt.seen:  # Ctrl-C inside the solver: stop the run, not a fallback
-            raise KeyboardInterrupt
-        stats = layout.solver.stats()
-        ok = accepted(self.options, stats, sol, layout)
-        return ok, str(stats.get("return_status", "unknown")), sol, int(
-            stats.get("iter_count", 0))
+        states, guess_u, extra = start
+        p = layout.parameters.pack(q0=states[0], poses=guess_q,
+                                   u_prev=self._u_applied[cols_u], ref=ref[:, free],
+                                   u_ff=u_ff[:, cols_u], planes=planes[:, list(layout.bodies)])
+        start = agent.warm_start(states, guess_u, extra, self._u_applied[cols_u])
+        x0, lam_x0, lam_g0 = start["x0"], start["lam_x0"], start["lam_g0"]
+        # the first plan (no warm start yet) may take more than one solve's iterations
+        attempts = FIRST_PLAN_SOLVES if agent.plan_q is None and not self.options.rti else 1
+        iterations = 0
+        for _ in range(attempts):
+            with InterruptWatch() as interrupt:
+                try:
+                    sol = layout.solver(x0, p, layout.lbx, layout.ubx, layout.lbg, layout.ubg,
+                                        lam_x0, lam_g0)
+                except RuntimeError:
+                    if not interrupt.seen:
+                        raise
+            if interrupt.seen:  # Ctrl-C inside the solver: stop the run, not a fallback
+                raise KeyboardInterrupt
+            stats = layout.solver.stats()
+            iterations += int(stats.get("iter_count", 0))
+            ok = accepted(self.options, stats, sol, layout)
+            if ok or stats.get("return_status") != "Maximum_Iterations_Exceeded":
+                break
+            x0, lam_x0, lam_g0 = sol["x"], sol["lam_x"], sol["lam_g"]
+        return ok, str(stats.get("return_status", "unknown")), sol, iterations
 
     def step(self, t: float, x) -> np.ndarray:
         """Track speeds (2N,) [m/s] for the measured state ``x`` (6N, or a plant's state with
@@ -278,9 +298,10 @@ class NMPC:
         """
         opts = self.options
         step_start = time.perf_counter()
-        x = np.asarray(x, dtype=float)[: 6 * self.model.n_mbc]
+        x = np.asarray(x, dtype=float).ravel()
         if self._u_applied is None:  # first period: the tracks as they move now
-            self._u_applied = np.clip(self.kinematics.tracks_for(x[3::6], x[5::6]),
+            plant = x[: 6 * self.model.n_mbc]
+            self._u_applied = np.clip(self.kinematics.tracks_for(plant[3::6], plant[5::6]),
                                       -opts.track_speed_max, opts.track_speed_max)
         try:
             prepared, failure = self._prepare(x), ""
@@ -288,12 +309,12 @@ class NMPC:
             prepared, failure = None, f"error: {type(exc).__name__}: {exc}"
         u = np.empty_like(self._u_applied)
         elapsed, iterations, statuses, kinds, slack = 0.0, 0, [], [], 0.0
-        for agent in self._agents:
+        for a, agent in enumerate(self._agents):
             ok, status, sol = False, failure, None
             if prepared is not None:
                 begin = time.perf_counter()
                 try:
-                    ok, status, sol, its = self._solve(agent, prepared)
+                    ok, status, sol, its = self._solve(agent, prepared, prepared[3][a])
                     iterations += its
                 except Exception as exc:
                     status = f"error: {type(exc).__name__}: {str(exc).splitlines()[0]}"
@@ -303,6 +324,7 @@ class NMPC:
                 variables = agent.layout.variables
                 agent.plan_q = variables.view(sol["x"], "q").copy()
                 agent.plan_u = variables.view(sol["x"], "u").copy()
+                agent.plan_c = variables.view(sol["x"], "c").copy()
                 agent.plan_slack = variables.view(sol["x"], "slack").copy()
                 agent.lam_x, agent.lam_g, agent.age = sol["lam_x"], sol["lam_g"], 0
                 u[agent.cols_u] = agent.plan_u[0]

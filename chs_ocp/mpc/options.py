@@ -25,7 +25,7 @@ from chs_ocp.config.params import SPEED_MAX
 from chs_ocp.mpc.program import MPCWeights
 from chs_ocp.sim.codegen import DEFAULT_FLAGS, find_compiler
 
-__all__ = ["PREDICTION_MAX", "MPCOptions", "MPCStructure", "StepRecord",
+__all__ = ["DYNAMIC_HORIZON_MAX", "PREDICTION_MAX", "MPCOptions", "MPCStructure", "StepRecord",
            "accepted", "compile_options", "solver_options"]
 
 
@@ -39,6 +39,12 @@ class MPCStructure(StrEnum):
 PREDICTION_MAX = 120.0
 """Longest prediction, ``horizon * period`` [s] (the kinematics are identified at one
 operating point; a longer look ahead only costs time)."""
+
+
+DYNAMIC_HORIZON_MAX = 50
+"""Longest horizon of the dynamic prediction [periods]: the 3-MBC program has about 150
+variables per period (``benchmarks/bench_mpc.py``: 20 periods solve in tens of
+milliseconds)."""
 
 
 @declared
@@ -71,7 +77,8 @@ class MPCOptions:
     structure : MPCStructure
         ``"centralized"`` or ``"decentralized"`` (a string is converted).
     solver : str
-        ``"ipopt"`` or ``"sqp"``.
+        ``"ipopt"``, ``"sqp"`` or ``"fatrop"`` (the stage-wise program of
+        :mod:`chs_ocp.mpc.program`; exact Hessian, CasADi's virtual machine).
     qp_solver : str
         QP solver of ``"sqp"`` and of the RTI: ``"osqp"``, ``"qpoases"``, ``"qrqp"``.
     rti : bool
@@ -88,6 +95,18 @@ class MPCOptions:
         Cost weights.
     design_radius : float
         Turn radius at which the prediction kinematics are identified [m].
+    prediction : {"kinematic", "dynamic"}
+        Prediction model (:mod:`chs_ocp.mpc.prediction`): the identified kinematics (the
+        fast surrogate) or the model file's chain (relaxed formulation, centralized only).
+    collocation_degree : int
+        Radau collocation points per period of the dynamic prediction.
+    traction_limit : float
+        Fraction of the floor's maximum thrust ``c A + W tan(phi)`` a track may use in the
+        dynamic prediction (a slip limit, :func:`chs_ocp.mpc.prediction.slip_limit`) [-].
+    pin_force_max : float or None
+        Rating of every pin in the dynamic prediction [N]; None: no pin rows.
+    hessian : {"auto", "exact", "gauss-newton"}
+        Hessian of the program's Lagrangian (:func:`chs_ocp.mpc.program.build_nlp`).
     """
 
     period: float = quantity("s", "control period T_s", default=0.2, ge=0.01, le=10.0,
@@ -110,8 +129,9 @@ class MPCOptions:
                                         default=20.0, gt=0.0, le=1000.0, usual=(1.0, 100.0))
     structure: MPCStructure = choice("centralized, or decentralized (one agent per MBC)",
                                      default=MPCStructure.CENTRALIZED)
-    solver: Literal["ipopt", "sqp"] = choice("NLP solver (sqp: CasADi's sqpmethod)",
-                                             default="ipopt")
+    solver: Literal["ipopt", "sqp", "fatrop"] = choice(
+        "NLP solver (sqp: CasADi's sqpmethod; fatrop: the structure-exploiting interior "
+        "point, exact Hessian, CasADi's virtual machine)", default="ipopt")
     qp_solver: Literal["osqp", "qpoases", "qrqp"] = choice("QP solver of sqp and of the RTI",
                                                            default="osqp")
     rti: bool = option("real-time iteration: one SQP step per period", default=False)
@@ -123,6 +143,55 @@ class MPCOptions:
     weights: MPCWeights = table("cost weights", default_factory=MPCWeights)
     design_radius: float = quantity("m", "turn radius of the kinematics' identification",
                                     default=10.0, ge=0.5, le=1e4, usual=(2.0, 200.0))
+    prediction: Literal["kinematic", "dynamic"] = choice(
+        "prediction model: kinematic (identified ICR kinematics, the fast surrogate) or "
+        "dynamic (the model file's chain)", default="kinematic")
+    collocation_degree: int = integer("Radau collocation points per period of the dynamic "
+                                      "prediction", default=2, ge=1, le=5)
+    traction_limit: float = quantity("-", "fraction of the floor's maximum thrust a track "
+                                          "may use (dynamic prediction)", default=0.9,
+                                     gt=0.0, lt=1.0, usual=(0.5, 0.98))
+    pin_force_max: float | None = quantity("N", "rating of every pin (dynamic prediction; "
+                                                "default: no pin rows)", default=None,
+                                           gt=0.0, le=1e8, usual=(1e3, 1e6))
+
+    hessian: Literal["auto", "exact", "gauss-newton"] = choice(
+        "Hessian of the program: exact, gauss-newton (the cost's: no second derivatives of "
+        "the dynamics), or auto (exact for the kinematic, gauss-newton for the dynamic "
+        "prediction)", default="auto")
+
+    def hessian_approximation(self) -> str:
+        """The Hessian used: ``hessian``, with ``"auto"`` resolved."""
+        if self.hessian != "auto":
+            return self.hessian
+        if self.solver == "fatrop":  # it takes no Hessian function of ours
+            return "exact"
+        return "gauss-newton" if self.prediction == "dynamic" else "exact"
+
+    @model_validator(mode="after")
+    def _fatrop(self) -> Self:
+        if self.solver == "fatrop" and self.rti:
+            raise RuleError(("solver", "rti"), "the real-time iteration is an SQP step: "
+                            "solver = 'fatrop' cannot take rti = true")
+        if self.solver == "fatrop" and self.hessian == "gauss-newton":
+            raise RuleError(("solver", "hessian"), "fatrop computes its own exact Hessian: "
+                            "hessian = 'gauss-newton' needs solver = 'ipopt' or 'sqp'")
+        return self
+
+    @model_validator(mode="after")
+    def _dynamic(self) -> Self:
+        if self.prediction != "dynamic":
+            return self
+        if self.structure is not MPCStructure.CENTRALIZED:
+            raise RuleError(("prediction", "structure"),
+                            "the dynamic prediction needs structure = 'centralized' (the "
+                            "decentralized agents predict with the kinematics)")
+        if self.horizon > DYNAMIC_HORIZON_MAX:
+            raise RuleError(("horizon",),
+                            f"horizon = {self.horizon} periods is more than the dynamic "
+                            f"prediction can solve within a control period (at most "
+                            f"{DYNAMIC_HORIZON_MAX})")
+        return self
 
     @model_validator(mode="after")
     def _prediction(self) -> Self:
@@ -198,6 +267,12 @@ def solver_options(options: MPCOptions) -> tuple[str, dict]:
                 "qpoases": {"printLevel": "none", "error_on_fail": False, "sparse": True},
                 "qrqp": {"print_iter": False, "print_header": False, "print_info": False,
                          "error_on_fail": False}}[options.qp_solver]
+    if options.solver == "fatrop":  # the program's stage-wise layout (program.py)
+        return "fatrop", {
+            "structure_detection": "auto", "print_time": False, "error_on_fail": False,
+            "fatrop": {"print_level": 0, "max_iter": options.max_iter, "tol": 1e-6,
+                       "mu_init": 1e-3},
+        }
     if options.rti or options.solver == "sqp":
         return "sqpmethod", {
             "qpsol": options.qp_solver, "qpsol_options": quiet_qp,
@@ -208,10 +283,14 @@ def solver_options(options: MPCOptions) -> tuple[str, dict]:
             # iteration makes sqpmethod converge only linearly (max_iter in every period)
             "convexify_strategy": "regularize" if options.rti else "none",
         }
+    # Gauss-Newton converges linearly in the dual residual: stop at the accuracy the plan
+    # needs (1e-4 in the scaled units) instead of crawling to 1e-6
+    gauss_newton = options.hessian_approximation() == "gauss-newton"
     return "ipopt", {
         "print_time": False, "error_on_fail": False,
-        "ipopt": {"print_level": 0, "sb": "yes", "max_iter": options.max_iter, "tol": 1e-6,
-                  "acceptable_tol": 1e-4, "acceptable_iter": 3,
+        "ipopt": {"print_level": 0, "sb": "yes", "max_iter": options.max_iter,
+                  "tol": 1e-4 if gauss_newton else 1e-6,
+                  "acceptable_tol": 1e-3 if gauss_newton else 1e-4, "acceptable_iter": 3,
                   "warm_start_init_point": "yes", "mu_init": 1e-3,
                   "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
                   "mu_strategy": "adaptive"},
@@ -230,15 +309,20 @@ failed QP is far off)."""
 def accepted(options: MPCOptions, stats: dict, solution: dict, layout) -> bool:
     """Whether a solve's plan may be applied.
 
-    A full solve must have converged. A real-time iteration stops at its iteration limit by
-    design, so its status says little (``sqpmethod`` reports the same status when its QP
+    A full solve must have converged, except with the Gauss-Newton Hessian, whose dual
+    residual converges only linearly: there a solve stopped at its iteration limit is
+    accepted as a real-time iteration is. A real-time iteration stops at its iteration limit
+    by design, so its status says little (``sqpmethod`` reports the same status when its QP
     failed): its step is accepted if it is finite and within :data:`RTI_TOLERANCE` of every
     bound and constraint row of the program (``layout``, a :class:`chs_ocp.mpc.program.NlpLayout`).
     """
     if not all(np.all(np.isfinite(solution[k])) for k in ("x", "g", "lam_g")):
         return False
-    if not options.rti:
-        return bool(stats.get("success", False))
+    if not options.rti and bool(stats.get("success", False)):
+        return True
+    gauss_newton = options.hessian_approximation() == "gauss-newton"
+    if not (options.rti or gauss_newton):
+        return False
     if stats.get("return_status") not in _RTI_STATUSES:
         return False
     x, g = solution["x"], solution["g"]

@@ -32,16 +32,20 @@ The slacks make every step feasible; ``soft = False`` fixes them at zero.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import casadi as ca
 import numpy as np
 
 from chs_ocp.config.declare import declared, quantity
-from chs_ocp.mpc.kinematic_model import KinematicParams, geometry_function, kinematic_step
+from chs_ocp.mpc.kinematic_model import geometry_function
+from chs_ocp.mpc.prediction import DynamicPrediction, KinematicPrediction
 from chs_ocp.physics.model import Model
 
-__all__ = ["MPCWeights", "NlpLayout", "Packer", "build_nlp", "relevant_links"]
+__all__ = ["MPCWeights", "NlpLayout", "Packer", "Prediction", "build_nlp", "relevant_links"]
+
+Prediction = KinematicPrediction | DynamicPrediction
+"""What a program predicts with."""
 
 
 _WEIGHT_MAX = 1e8
@@ -166,7 +170,7 @@ class NlpLayout(NamedTuple):
 
 def build_nlp(
     model: Model,
-    kin: KinematicParams,
+    prediction: Prediction,
     free: tuple[int, ...],
     *,
     period: float,
@@ -180,6 +184,7 @@ def build_nlp(
     soft: bool,
     solver: str,
     solver_options: dict,
+    hessian: Literal["exact", "gauss-newton"] = "exact",
     nlpsol: Callable[[str, str, dict, dict], Any] = ca.nlpsol,
 ) -> NlpLayout:
     """Build the program of the module docstring for the MBCs ``free``.
@@ -188,8 +193,8 @@ def build_nlp(
     ----------
     model : Model
         The train (geometry, dolly limits).
-    kin : KinematicParams
-        Prediction kinematics of every MBC.
+    prediction : KinematicPrediction or DynamicPrediction
+        What the program predicts with (:mod:`chs_ocp.mpc.prediction`), for the MBCs ``free``.
     free : tuple of int
         Free MBCs (0-based, increasing).
     period : float
@@ -210,6 +215,10 @@ def build_nlp(
         CasADi ``nlpsol`` plugin (``"ipopt"``, ``"sqpmethod"``, ``"fatrop"``).
     solver_options : dict
         Its options.
+    hessian : {"exact", "gauss-newton"}
+        Hessian of the Lagrangian: CasADi's exact one, or the cost's alone (the
+        Gauss-Newton matrix of the least-squares cost: no second derivatives of the
+        dynamics, the standard of real-time NMPC).
     nlpsol : callable, optional
         Builds the solver, ``nlpsol(name, plugin, nlp, options)``: ``casadi.nlpsol``
         (default, CasADi's virtual machine) or e.g.
@@ -223,19 +232,23 @@ def build_nlp(
     n, k_hor, nf = params.n_mbc, int(horizon), len(free)
     links = relevant_links(n, params.n_pig, free)
     bodies = tuple(free) + tuple(n + j for j in links)
-    n_slack = 2 * len(links) + len(bodies)
+    n_node = len(prediction.slack_kinds)
+    n_slack = 2 * len(links) + len(bodies) + n_node
     geometry = geometry_function(model)
-    step = kinematic_step(kin.subset(free), period)
     dolly = params.dolly
     mid = 0.5 * (dolly.travel_min + dolly.travel_max)
+    n_q, n_c = prediction.n_state, prediction.n_extra
 
-    variables = Packer([("q", (k_hor + 1, 3 * nf)), ("u", (k_hor, 2 * nf)),
+    variables = Packer([("q", (k_hor + 1, n_q)), ("v", (k_hor + 1, 2 * nf)),
+                        ("u", (k_hor, 2 * nf)), ("c", (k_hor, n_c)),
                         ("slack", (k_hor, n_slack))])  # slack row k - 1: node k
-    parameters = Packer([("poses", (k_hor + 1, 3 * n)), ("u_prev", (2 * nf,)),
+    parameters = Packer([("q0", (n_q,)), ("poses", (k_hor + 1, 3 * n)), ("u_prev", (2 * nf,)),
                          ("ref", (k_hor + 1, nf, 3)), ("u_ff", (k_hor, 2 * nf)),
                          ("planes", (k_hor + 1, len(bodies), n_planes, 3))])
-    q = [ca.SX.sym(f"q_{k}", 3 * nf) for k in range(k_hor + 1)]
+    q = [ca.SX.sym(f"q_{k}", n_q) for k in range(k_hor + 1)]
+    v = [ca.SX.sym(f"v_{k}", 2 * nf) for k in range(k_hor + 1)]
     u = [ca.SX.sym(f"u_{k}", 2 * nf) for k in range(k_hor)]
+    c = [ca.SX.sym(f"c_{k}", n_c) for k in range(k_hor)]
     slack = [None] + [ca.SX.sym(f"slack_{k}", n_slack) for k in range(1, k_hor + 1)]
     p = ca.SX.sym("p", parameters.size)
 
@@ -245,41 +258,39 @@ def build_nlp(
         start = parameters.offsets[name] + k * width
         return p[start : start + width]
 
-    u_prev = p[parameters.offsets["u_prev"] : parameters.offsets["u_prev"] + 2 * nf]
+    mapped = prediction.mapped  # the dynamic stages: one mapped Function, not inlined rows
+    rows = _Rows()
     cost = 0.0
-    g, lbg, ubg = [], [], []
-    row_keys: list[tuple[str, int, int]] = []  # (kind, node, index within kind and node)
-    counts: dict[tuple[str, int], int] = {}
-
-    def add(row, low, high, kind: str, k: int) -> None:
-        start = counts.get((kind, k), 0)
-        counts[(kind, k)] = start + row.numel()
-        row_keys.extend((kind, k, start + j) for j in range(row.numel()))
-        g.append(row)
-        lbg.extend([low] * row.numel())
-        ubg.extend([high] * row.numel())
-
-    add(q[0] - ca.vertcat(*[block("poses", 0)[3 * i : 3 * i + 3] for i in free]), 0.0, 0.0,
-        "initial", 0)
     rate = track_accel_max * period
     for k in range(k_hor + 1):
+        if k < k_hor:  # the gaps first (what fatrop's structure detection needs)
+            if mapped:
+                rows.mapped("gap", k, prediction.n_gap)
+            else:
+                rows.add(prediction.stage(q[k], u[k], c[k], q[k + 1]), 0.0, 0.0, "gap", k)
+            rows.add(v[k + 1] - u[k], 0.0, 0.0, "gap_v", k)
+        if k == 0:
+            q0 = p[parameters.offsets["q0"] : parameters.offsets["q0"] + n_q]
+            rows.add(q[0] - q0, 0.0, 0.0, "initial", 0)
+            rows.add(v[0] - p[parameters.offsets["u_prev"] : parameters.offsets["u_prev"]
+                              + 2 * nf], 0.0, 0.0, "initial", 0)
         if k < k_hor:
-            add(q[k + 1] - step(q[k], u[k]), 0.0, 0.0, "gap", k)
-            previous = u_prev if k == 0 else u[k - 1]
-            add(u[k] - previous, -rate, rate, "rate", k)
+            if mapped:
+                rows.mapped("collocation", k, prediction.n_path)
+            rows.add(u[k] - v[k], -rate, rate, "rate", k)
             cost += weights.track * ca.sumsqr(u[k] - block("u_ff", k))
-            cost += weights.rate * ca.sumsqr(u[k] - previous)
+            cost += weights.rate * ca.sumsqr(u[k] - v[k])
         if k == 0:
             continue
         cost += weights.slack_linear * ca.sum1(slack[k])
         cost += weights.slack_quadratic * ca.sumsqr(slack[k])
         factor = weights.terminal if k == k_hor else 1.0
-        known = block("poses", k)
-        full = ca.vertcat(*[q[k][3 * free.index(i) : 3 * free.index(i) + 3] if i in free
+        known, pose = block("poses", k), prediction.poses(q[k])
+        full = ca.vertcat(*[pose[3 * free.index(i) : 3 * free.index(i) + 3] if i in free
                             else known[3 * i : 3 * i + 3] for i in range(n)])
         ref = block("ref", k)
         for a in range(nf):
-            x, y, theta = q[k][3 * a], q[k][3 * a + 1], q[k][3 * a + 2]
+            x, y, theta = pose[3 * a], pose[3 * a + 1], pose[3 * a + 2]
             rx, ry, psi = ref[3 * a], ref[3 * a + 1], ref[3 * a + 2]
             dx, dy = x - rx, y - ry
             along = ca.cos(psi) * dx + ca.sin(psi) * dy
@@ -289,36 +300,138 @@ def build_nlp(
         e_d, corners = geometry(full)
         for r, j in enumerate(links):
             cost += weights.dolly * (e_d[j] - mid) ** 2
-            add(e_d[j] + slack[k][2 * r], dolly.travel_min + dolly_margin, ca.inf, "dolly", k)
-            add(e_d[j] - slack[k][2 * r + 1], -ca.inf, dolly.travel_max - dolly_margin,
-                "dolly", k)
+            rows.add(e_d[j] + slack[k][2 * r], dolly.travel_min + dolly_margin, ca.inf,
+                     "dolly", k)
+            rows.add(e_d[j] - slack[k][2 * r + 1], -ca.inf, dolly.travel_max - dolly_margin,
+                     "dolly", k)
         planes = block("planes", k)
         for r, b in enumerate(bodies):
             sigma = slack[k][2 * len(links) + r]
             for m in range(n_planes):
-                nx, ny, h = (planes[3 * (r * n_planes + m) + c] for c in range(3))
-                for c in range(4):
-                    add(nx * corners[b, 2 * c] + ny * corners[b, 2 * c + 1] - h + sigma,
-                        margin, ca.inf, "clearance", k)
+                nx, ny, h = (planes[3 * (r * n_planes + m) + i] for i in range(3))
+                for corner in range(4):
+                    rows.add(nx * corners[b, 2 * corner] + ny * corners[b, 2 * corner + 1] - h
+                             + sigma, margin, ca.inf, "clearance", k)
+        for r, node in enumerate(prediction.node_rows(q[k], c[k] if k < k_hor else None)):
+            sigma = slack[k][n_slack - n_node + r]
+            if np.isfinite(node.lower):
+                rows.add(node.rows + sigma, node.lower, ca.inf, node.kind, k)
+            rows.add(node.rows - sigma, -ca.inf, node.upper, node.kind, k)
 
     # Stage-wise order for the solver: (block, row) of every stage's pieces, in order.
-    stages = [[("q", k), ("u", k)] + ([("slack", k - 1)] if k else []) for k in range(k_hor)]
-    stages.append([("q", k_hor), ("slack", k_hor - 1)])
-    symbols = {"q": q, "u": u, "slack": slack[1:]}
+    stages = [[("q", k), ("v", k), ("u", k)] + ([("c", k)] if n_c else [])
+              + ([("slack", k - 1)] if k else []) for k in range(k_hor)]
+    stages.append([("q", k_hor), ("v", k_hor), ("slack", k_hor - 1)])
+    symbols = {"q": q, "v": v, "u": u, "c": c, "slack": slack[1:]}
     w = ca.vertcat(*[symbols[name][row] for stage in stages for name, row in stage])
     order = np.concatenate([variables.offsets[name] + row * variables.shapes[name][1]
                             + np.arange(variables.shapes[name][1])
                             for stage in stages for name, row in stage])
-    index = {key: r for r, key in enumerate(row_keys)}
-    g_shift = np.array([index.get((kind, k + 1, j), r)
-                        for r, (kind, k, j) in enumerate(row_keys)])
-    nlp = {"x": w, "p": p, "f": cost, "g": ca.vertcat(*g)}
+    if hessian == "gauss-newton":
+        solver_options = {**solver_options,
+                          "hess_lag": _cost_hessian(w, p, cost, rows.size,
+                                                    triangular=solver == "ipopt")}
+    if solver == "fatrop":
+        solver_options = {**solver_options, "equality": rows.equality()}
+    nlp = rows.nlp(w, p, cost, prediction, variables, order, k_hor)
     nlp_solver = nlpsol(f"nmpc_{'_'.join(str(i + 1) for i in free)}", solver, nlp,
-                           solver_options)
-    lower = variables.pack(q=-np.inf, u=-track_speed_max, slack=0.0)
-    upper = variables.pack(q=np.inf, u=track_speed_max, slack=np.inf if soft else 0.0)
+                        solver_options)
+    q_low, q_high = prediction.state_bounds()
+    lower = variables.pack(q=q_low, v=-np.inf, u=-track_speed_max, c=-np.inf, slack=0.0)
+    upper = variables.pack(q=q_high, v=np.inf, u=track_speed_max, c=np.inf,
+                           slack=np.inf if soft else 0.0)
     return NlpLayout(_Reordered(nlp_solver, order), variables, parameters, lower, upper,
-                     np.array(lbg), np.array(ubg), tuple(free), bodies, links, g_shift)
+                     np.array(rows.lower), np.array(rows.upper), tuple(free), bodies, links,
+                     rows.shift())
+
+
+class _Rows:
+    """The program's constraint rows in the solver's order, with their bounds and keys.
+
+    A row is an SX expression, or a placeholder for ``count`` rows of a mapped stage Function
+    (``"gap"``: the stage function's first output, ``"collocation"``: its second).
+    """
+
+    def __init__(self) -> None:
+        self.pieces: list = []  # ("sx", expr) or ("map", output, stage)
+        self.lower: list[float] = []
+        self.upper: list[float] = []
+        self.keys: list[tuple[str, int, int]] = []  # (kind, node, index within kind, node)
+        self._counts: dict[tuple[str, int], int] = {}
+
+    @property
+    def size(self) -> int:
+        """Number of rows."""
+        return len(self.keys)
+
+    def _keys(self, kind: str, k: int, count: int, low: float, high: float) -> None:
+        start = self._counts.get((kind, k), 0)
+        self._counts[(kind, k)] = start + count
+        self.keys.extend((kind, k, start + j) for j in range(count))
+        self.lower.extend([low] * count)
+        self.upper.extend([high] * count)
+
+    def add(self, row, low: float, high: float, kind: str, k: int) -> None:
+        """Rows ``low <= row <= high`` of ``kind`` at node ``k``."""
+        self.pieces.append(("sx", row))
+        self._keys(kind, k, row.numel(), low, high)
+
+    def mapped(self, output: str, k: int, count: int) -> None:
+        """``count`` equality rows of the mapped stage function's ``output`` at stage ``k``."""
+        self.pieces.append(("map", output, k))
+        self._keys(output, k, count, 0.0, 0.0)
+
+    def equality(self) -> list[bool]:
+        """Which rows are equalities."""
+        return [lo == hi for lo, hi in zip(self.lower, self.upper, strict=True)]
+
+    def shift(self) -> np.ndarray:
+        """For every row, the row of the same constraint one node later (itself at the last
+        node): ``lam_g[shift]`` shifts the multipliers with the plan."""
+        index = {key: r for r, key in enumerate(self.keys)}
+        return np.array([index.get((kind, k + 1, j), r)
+                         for r, (kind, k, j) in enumerate(self.keys)])
+
+    def nlp(self, w: ca.SX, p: ca.SX, cost: ca.SX, prediction: Prediction,
+            variables: Packer, order: np.ndarray, k_hor: int) -> dict:
+        """The program for ``nlpsol``: SX when every row is SX; else MX, the SX rows as one
+        Function and the stage equations of ``prediction`` mapped over the stages."""
+        sx = [piece[1] for piece in self.pieces if piece[0] == "sx"]
+        if len(sx) == len(self.pieces):
+            return {"x": w, "p": p, "f": cost, "g": ca.vertcat(*sx)}
+        inner = ca.Function("nmpc_rows", [w, p], [cost, *sx])
+        w_mx, p_mx = ca.MX.sym("w", w.numel()), ca.MX.sym("p", p.numel())
+        outputs = inner(w_mx, p_mx)
+        where = np.empty_like(order)
+        where[order] = np.arange(order.size)  # flat block index -> position in w
+
+        def columns(name: str, count: int) -> ca.MX:
+            width = variables.shapes[name][1]
+            flat = variables.offsets[name] + np.arange(count * width)
+            return ca.reshape(w_mx[where[flat].tolist()], width, count)
+
+        states = columns("q", k_hor + 1)
+        stage = prediction.stage_function().map(k_hor, "serial")
+        gap, path = stage(states[:, :-1], columns("u", k_hor), columns("c", k_hor),
+                          states[:, 1:])
+        stage_rows = {"gap": gap, "collocation": path}
+        g, next_sx = [], iter(outputs[1:])
+        for piece in self.pieces:
+            g.append(next(next_sx) if piece[0] == "sx" else stage_rows[piece[1]][:, piece[2]])
+        return {"x": w_mx, "p": p_mx, "f": outputs[0], "g": ca.vertcat(*g)}
+
+
+def _cost_hessian(w: ca.SX, p: ca.SX, cost: ca.SX, n_g: int, triangular: bool) -> ca.Function:
+    """The Gauss-Newton Hessian of the Lagrangian, ``lam_f`` times the cost's exact Hessian
+    (the cost is a sum of squares of affine functions of the poses, tracks and slacks: its
+    Hessian is the Gauss-Newton matrix; the constraints' curvature is left out), in the
+    signature of ``nlpsol``'s ``hess_lag`` option (IPOPT: the upper triangle)."""
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", n_g)
+    hess = ca.hessian(cost, w)[0]
+    if triangular:
+        hess = ca.triu(hess)
+    return ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [lam_f * hess],
+                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
 
 
 class _Reordered:
