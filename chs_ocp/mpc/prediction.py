@@ -65,6 +65,11 @@ def slip_limit(fraction: float, shear_modulus: float, length: float) -> float:
                   xtol=1e-14)
 
 
+STAGE_DIRECTIONS = 4
+"""Directions per call of the stage function's forward derivative (CasADi's default of up to
+64 unrolls a 25-direction derivative of every stage into the compiled code)."""
+
+
 class NodeRows:
     """Rows of one kind at a node: ``lower <= rows - slack * sign <= upper``.
 
@@ -231,8 +236,10 @@ class DynamicPrediction:
         it over the stages, so that its compiled code and derivatives exist once)."""
         q, q_next = ca.SX.sym("q", self.n_state), ca.SX.sym("q_next", self.n_state)
         u, c = ca.SX.sym("u", self.model.nu), ca.SX.sym("c", self.n_extra)
+        # few directions per derivative call: the Jacobian's code stays one stage's size
         return ca.Function("dynamic_stage", [q, u, c, q_next], [*self.stage(q, u, c, q_next)],
-                           ["q", "u", "c", "q_next"], ["gap", "collocation"])
+                           ["q", "u", "c", "q_next"], ["gap", "collocation"],
+                           {"max_num_dir": STAGE_DIRECTIONS})
 
     def node_rows(self, q, c) -> list[NodeRows]:
         """Slips within the traction limit at the node; pin forces within their rating at the

@@ -333,7 +333,9 @@ def build_nlp(
                                                     triangular=solver == "ipopt")}
     if solver == "fatrop":
         solver_options = {**solver_options, "equality": rows.equality()}
-    nlp = rows.nlp(w, p, cost, prediction, variables, order, k_hor)
+    nlp, jac_g = rows.nlp(w, p, cost, prediction, variables, order, k_hor)
+    if jac_g is not None and solver == "ipopt":
+        solver_options = {**solver_options, "jac_g": jac_g}
     nlp_solver = nlpsol(f"nmpc_{'_'.join(str(i + 1) for i in free)}", solver, nlp,
                         solver_options)
     q_low, q_high = prediction.state_bounds()
@@ -393,12 +395,14 @@ class _Rows:
                          for r, (kind, k, j) in enumerate(self.keys)])
 
     def nlp(self, w: ca.SX, p: ca.SX, cost: ca.SX, prediction: Prediction,
-            variables: Packer, order: np.ndarray, k_hor: int) -> dict:
-        """The program for ``nlpsol``: SX when every row is SX; else MX, the SX rows as one
-        Function and the stage equations of ``prediction`` mapped over the stages."""
+            variables: Packer, order: np.ndarray,
+            k_hor: int) -> tuple[dict, ca.Function | None]:
+        """The program for ``nlpsol`` and, for MX, its ``jac_g``: SX when every row is SX;
+        else MX, the SX rows as one Function and the stage equations of ``prediction``
+        mapped over the stages."""
         sx = [piece[1] for piece in self.pieces if piece[0] == "sx"]
         if len(sx) == len(self.pieces):
-            return {"x": w, "p": p, "f": cost, "g": ca.vertcat(*sx)}
+            return {"x": w, "p": p, "f": cost, "g": ca.vertcat(*sx)}, None
         inner = ca.Function("nmpc_rows", [w, p], [cost, *sx])
         w_mx, p_mx = ca.MX.sym("w", w.numel()), ca.MX.sym("p", p.numel())
         outputs = inner(w_mx, p_mx)
@@ -418,7 +422,56 @@ class _Rows:
         g, next_sx = [], iter(outputs[1:])
         for piece in self.pieces:
             g.append(next(next_sx) if piece[0] == "sx" else stage_rows[piece[1]][:, piece[2]])
-        return {"x": w_mx, "p": p_mx, "f": outputs[0], "g": ca.vertcat(*g)}
+        nlp = {"x": w_mx, "p": p_mx, "f": outputs[0], "g": ca.vertcat(*g)}
+        return nlp, self._jacobian(w, p, sx, nlp, prediction, variables, where, k_hor)
+
+    def _jacobian(self, w, p, sx, nlp, prediction, variables, where, k_hor) -> ca.Function:
+        """``jac_g`` of the MX program, assembled from the SX rows' sparse Jacobian and the
+        stage function's Jacobian mapped over the stages (CasADi's own would differentiate
+        the whole program forward in 25 directions, unrolled: tens of MB of C)."""
+        rows_sx = ca.vertcat(*sx)
+        inner = ca.Function("nmpc_rows_jac", [w, p], [ca.jacobian(rows_sx, w)])
+        jac_sx = inner(nlp["x"], nlp["p"])
+        stage = prediction.stage_function()
+        args = [ca.SX.sym(name, stage.sparsity_in(i)) for i, name in enumerate(stage.name_in())]
+        local = ca.vertcat(*args)
+        gap, path = stage(*args)
+        jac_stage = ca.Function("dynamic_stage_jac", args,
+                                [ca.jacobian(gap, local), ca.jacobian(path, local)])
+        w_mx = nlp["x"]
+
+        def columns(name: str, count: int) -> ca.MX:
+            width = variables.shapes[name][1]
+            flat = variables.offsets[name] + np.arange(count * width)
+            return ca.reshape(w_mx[where[flat].tolist()], width, count)
+
+        q = columns("q", k_hor + 1)
+        mapped = jac_stage.map(k_hor, "serial")(q[:, :-1], columns("u", k_hor),
+                                                columns("c", k_hor), q[:, 1:])
+        n_local = local.numel()
+        blocks, start = [], 0
+        for piece in self.pieces:
+            if piece[0] == "sx":
+                count = piece[1].numel()
+                blocks.append(jac_sx[start : start + count, :])
+                start += count
+                continue
+            k = piece[2]
+            block = mapped[0 if piece[1] == "gap" else 1][:, k * n_local : (k + 1) * n_local]
+            flat = np.concatenate([
+                variables.offsets["q"] + k * variables.shapes["q"][1]
+                + np.arange(variables.shapes["q"][1]),
+                variables.offsets["u"] + k * variables.shapes["u"][1]
+                + np.arange(variables.shapes["u"][1]),
+                variables.offsets["c"] + k * variables.shapes["c"][1]
+                + np.arange(variables.shapes["c"][1]),
+                variables.offsets["q"] + (k + 1) * variables.shapes["q"][1]
+                + np.arange(variables.shapes["q"][1])])
+            select = ca.DM(ca.Sparsity.triplet(n_local, w.numel(), list(range(n_local)),
+                                               where[flat].tolist()), 1.0)
+            blocks.append(ca.mtimes(block, select))
+        return ca.Function("nlp_jac_g", [nlp["x"], nlp["p"]], [nlp["g"], ca.vertcat(*blocks)],
+                           ["x", "p"], ["g", "jac_g_x"])
 
 
 def _cost_hessian(w: ca.SX, p: ca.SX, cost: ca.SX, n_g: int, triangular: bool) -> ca.Function:
