@@ -147,7 +147,8 @@ class MPCOptions:
         "prediction model: kinematic (identified ICR kinematics, the fast surrogate) or "
         "dynamic (the model file's chain)", default="kinematic")
     collocation_degree: int = integer("Radau collocation points per period of the dynamic "
-                                      "prediction", default=2, ge=1, le=5)
+                                      "prediction (1: implicit Euler, L-stable, the fastest)",
+                                      default=1, ge=1, le=5)
     traction_limit: float = quantity("-", "fraction of the floor's maximum thrust a track "
                                           "may use (dynamic prediction)", default=0.9,
                                      gt=0.0, lt=1.0, usual=(0.5, 0.98))
