@@ -47,13 +47,26 @@ COLUMNS = (
     common.Column("step_median_ms", "whole step median [ms]", ".2f"),
     common.Column("median_iterations", "median iter.", ".0f"),
     common.Column("fallbacks", "fallbacks", "d"),
+    common.Column("route_completed", "route"),
+    common.Column("traction_s", "at traction limit [s]", ".1f"),
+    common.Column("track_speed_s", "at track-speed limit [s]", ".1f"),
     common.Column("build_s", "build [s]", ".1f"),
 )
 CONTROLLERS = {
     "centralized": {"mpc.structure": "centralized"},
     "centralized RTI": {"mpc.structure": "centralized", "mpc.rti": True},
     "decentralized": {"mpc.structure": "decentralized"},
+    "centralized fatrop": {"mpc.structure": "centralized", "mpc.solver": "fatrop"},
+    "centralized dynamic": {"mpc.structure": "centralized", "mpc.prediction": "dynamic"},
 }
+FLOORS = {
+    "three-key floor": {"terrain.mu_y": 0.72, "terrain.friction_angle_deg": 21.0,
+                        "terrain.shear_modulus": 0.033},
+    "milder floor": {"terrain.mu_y": 0.65, "terrain.friction_angle_deg": 27.0,
+                     "terrain.shear_modulus": 0.033},
+}
+"""Floors the controller does not know (issue 13): on the first the chain holds no steady 8 m
+turn; both predictions run on both."""
 TERRAIN = {"mu_y": "terrain.mu_y", "phi": "terrain.friction_angle_deg",
            "K": "terrain.shear_modulus"}
 
@@ -72,7 +85,8 @@ def run(controller: str, compile_mode: str, plant: dict[str, float],
                     if after.any() else float("nan") for i in (1, 2, 3))
     return {
         "controller": controller, "compile": compile_mode,
-        "plant": ", ".join(f"{k} = {v:.4g}" for k, v in plant.items()) or "nominal",
+        "plant": next((name for name, floor in FLOORS.items() if floor == plant), None)
+        or ", ".join(f"{k} = {v:.4g}" for k, v in plant.items()) or "nominal",
         "success": res.success, "min_clearance_m": m["min_clearance_m"],
         "max_lateral_m": max(m["max_lateral_offset_m"]),
         "rms_lateral_m": max(m["rms_lateral_offset_m"]),
@@ -83,6 +97,9 @@ def run(controller: str, compile_mode: str, plant: dict[str, float],
         "step_median_ms": 1e3 * m["step_time_s"]["median"],
         "median_iterations": m["iterations"]["median"], "fallbacks": m["fallbacks"],
         "build_s": m["build_time_s"], "message": res.message,
+        "route_completed": m["route_completed"],
+        "traction_s": m["time_at_traction_limit_s"],
+        "track_speed_s": m["time_at_track_speed_limit_s"],
     }
 
 
@@ -91,10 +108,19 @@ def _verdicts(rows: list[dict[str, Any]]) -> list[str]:
         return min(r[key] for r in rows if r["controller"] == controller
                    and r["plant"] == "nominal")
 
+    dynamic = [r for r in rows if r["controller"] == "centralized dynamic"
+               and r["plant"] == "nominal"]
+    lines = [f"Target dynamic NMPC median <= 40 ms: {dynamic[0]['median_ms']:.1f} ms "
+             f"({'met' if dynamic[0]['median_ms'] <= 40 else 'NOT met'}); max below the "
+             f"0.2 s period: {dynamic[0]['max_ms']:.0f} ms "
+             f"({'met' if dynamic[0]['max_ms'] < 200 else 'NOT met'})."] if dynamic else []
+    if not any(r["controller"] == "centralized RTI" for r in rows):
+        return lines
     central, rti = best("centralized", "median_ms"), best("centralized RTI", "median_ms")
     central_max = best("centralized", "max_ms")
     clear = all(r["min_clearance_m"] >= 0.0 for r in rows)
     return [
+        *lines,
         f"Target centralized median <= 20 ms: {central:.2f} ms "
         f"({'met' if central <= 20 else 'NOT met'}); max <= 100 ms: {central_max:.1f} ms "
         f"({'met' if central_max <= 100 else 'NOT met'}).",
@@ -112,14 +138,25 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         Command-line arguments (default ``sys.argv[1:]``): ``--out``, ``--quick`` (a smoke
         test: 2 s runs of the centralized and RTI controllers, no compilation, no mismatch).
     """
-    args = common.base_parser(__doc__.splitlines()[0]).parse_args(argv)
+    parser = common.base_parser(__doc__.splitlines()[0])
+    parser.add_argument("--prediction-rows", action="store_true",
+                        help="only the rows of the dynamic-prediction comparison (issue 13)")
+    args = parser.parse_args(argv)
     t_final = 2.0 if args.quick else None
     compiled = ["none"] if args.quick or common.c_compiler() is None else ["none", "jit"]
     jobs = [(c, mode, {}) for c in CONTROLLERS for mode in compiled
-            if mode == "none" or c != "decentralized"]
+            if mode == "none" or c not in ("decentralized", "centralized fatrop")]
     if args.quick:
-        jobs = [job for job in jobs if job[0] != "decentralized"]
+        jobs = [job for job in jobs if job[0] in ("centralized", "centralized RTI")]
+    elif args.prediction_rows:
+        fast = compiled[-1]
+        jobs = [("centralized", fast, {}), ("centralized dynamic", fast, {}),
+                ("centralized fatrop", "none", {})]
+        jobs += [(c, fast, floor) for floor in FLOORS.values()
+                 for c in ("centralized", "centralized dynamic")]
     else:
+        jobs += [(c, compiled[-1], floor) for floor in FLOORS.values()
+                 for c in ("centralized", "centralized dynamic")]
         nominal = load_scenario(SCENARIO).load_nominal_model().params.terrain.to_dict()
         for key in TERRAIN.values():
             field = key.split(".")[1]
@@ -139,7 +176,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         "controller keeps the file's values); K = shear_modulus [m], phi in degrees.",
         *([] if args.quick else _verdicts(rows)),
     ]
-    common.write_results(args.out, "mpc", rows, COLUMNS, "Closed-loop NMPC",
+    name = "mpc_prediction" if args.prediction_rows else "mpc"
+    common.write_results(args.out, name, rows, COLUMNS, "Closed-loop NMPC",
                          {"quick": args.quick, "scenario": str(SCENARIO.name),
                           "jobs": [[c, m, p] for c, m, p in jobs]}, notes)
     return rows
