@@ -44,6 +44,7 @@ COLUMNS = (
     common.Column("median_ms", "median [ms]", ".2f"),
     common.Column("p95_ms", "p95 [ms]", ".2f"),
     common.Column("max_ms", "max [ms]", ".1f"),
+    common.Column("max_after_first_ms", "max after the first [ms]", ".1f"),
     common.Column("step_median_ms", "whole step median [ms]", ".2f"),
     common.Column("median_iterations", "median iter.", ".0f"),
     common.Column("fallbacks", "fallbacks", "d"),
@@ -94,6 +95,7 @@ def run(controller: str, compile_mode: str, plant: dict[str, float],
         "min_dolly_margin_m": m["min_dolly_margin_m"],
         "median_ms": 1e3 * m["solve_time_s"]["median"],
         "p95_ms": 1e3 * m["solve_time_s"]["p95"], "max_ms": 1e3 * m["solve_time_s"]["max"],
+        "max_after_first_ms": 1e3 * m["solve_time_after_first_s"]["max"],
         "step_median_ms": 1e3 * m["step_time_s"]["median"],
         "median_iterations": m["iterations"]["median"], "fallbacks": m["fallbacks"],
         "build_s": m["build_time_s"], "message": res.message,
@@ -113,7 +115,10 @@ def _verdicts(rows: list[dict[str, Any]]) -> list[str]:
     lines = [f"Target dynamic NMPC median <= 40 ms: {dynamic[0]['median_ms']:.1f} ms "
              f"({'met' if dynamic[0]['median_ms'] <= 40 else 'NOT met'}); max below the "
              f"0.2 s period: {dynamic[0]['max_ms']:.0f} ms "
-             f"({'met' if dynamic[0]['max_ms'] < 200 else 'NOT met'})."] if dynamic else []
+             f"({'met' if dynamic[0]['max_ms'] < 200 else 'NOT met'}), after the first "
+             f"(cold) period {dynamic[0]['max_after_first_ms']:.0f} ms "
+             f"({'met' if dynamic[0]['max_after_first_ms'] < 200 else 'NOT met'})."
+             ] if dynamic else []
     if not any(r["controller"] == "centralized RTI" for r in rows):
         return lines
     central, rti = best("centralized", "median_ms"), best("centralized RTI", "median_ms")

@@ -356,7 +356,8 @@ class NMPC:
 
     # ------------------------------------------------------------------ reporting
     def statistics(self) -> dict:
-        """Solve-time percentiles, iterations and fallbacks over the run so far."""
+        """Solve-time percentiles (over every period, and over the periods after the first,
+        whose plan starts cold), iterations and fallbacks over the run so far."""
         if not self.log:
             return {"steps": 0, "fallbacks": self.fallbacks}
 
@@ -365,9 +366,13 @@ class NMPC:
             return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)),
                     "max": float(np.max(v)), "mean": float(np.mean(v))}
 
+        later = self.log[1:] or self.log
         return {
             "steps": len(self.log),
             "solve_time_s": spread([r.solve_time_s for r in self.log]),
+            # the first plan has no warm start (up to FIRST_PLAN_SOLVES solves)
+            "first_solve_time_s": self.log[0].solve_time_s,
+            "solve_time_after_first_s": spread([r.solve_time_s for r in later]),
             "step_time_s": spread([r.step_time_s for r in self.log]),
             "iterations": {"median": float(np.median([r.iterations for r in self.log])),
                            "max": int(max(r.iterations for r in self.log))},
