@@ -196,6 +196,8 @@ def test_bad_dynamic_options_name_the_key(key, value, match):
 @pytest.mark.parametrize(("overrides", "match"), [
     ({"mpc.horizon": 60}, "mpc.horizon.*dynamic prediction"),
     ({"mpc.structure": "decentralized"}, "mpc.prediction.*centralized"),
+    ({"mpc.rti": True}, "mpc.prediction.*ipopt or fatrop"),
+    ({"mpc.solver": "sqp"}, "mpc.prediction.*ipopt or fatrop"),
 ])
 def test_what_the_dynamic_prediction_cannot_do_names_the_key(overrides, match):
     with pytest.raises(ScenarioError, match=match):

@@ -81,7 +81,8 @@ __all__ = [
 
 FIRST_PLAN_SOLVES = 4
 """Solves (each of ``max_iter`` iterations, warm started by the last) allowed for an agent's
-first plan, which has no previous plan to start from."""
+first plan, which has no previous plan to start from (a real-time iteration's first plan:
+up to ``max_iter`` steps)."""
 
 
 class NMPC:
@@ -268,8 +269,11 @@ class NMPC:
                                    u_ff=u_ff[:, cols_u], planes=planes[:, list(layout.bodies)])
         start = agent.warm_start(states, guess_u, extra, self._u_applied[cols_u])
         x0, lam_x0, lam_g0 = start["x0"], start["lam_x0"], start["lam_g0"]
-        # the first plan (no warm start yet) may take more than one solve's iterations
-        attempts = FIRST_PLAN_SOLVES if agent.plan_q is None and not self.options.rti else 1
+        # the first plan (no warm start yet) may take more than one solve's iterations (a
+        # real-time iteration: up to max_iter steps)
+        first = agent.plan_q is None
+        attempts = (1 if not first else self.options.max_iter if self.options.rti
+                    else FIRST_PLAN_SOLVES)
         iterations = 0
         for _ in range(attempts):
             with InterruptWatch() as interrupt:

@@ -187,6 +187,10 @@ class MPCOptions:
             raise RuleError(("prediction", "structure"),
                             "the dynamic prediction needs structure = 'centralized' (the "
                             "decentralized agents predict with the kinematics)")
+        if self.rti or self.solver == "sqp":
+            raise RuleError(("prediction", "rti" if self.rti else "solver"),
+                            "the dynamic prediction is solved by ipopt or fatrop (a "
+                            "Gauss-Newton SQP step with OSQP does not converge on it)")
         if self.horizon > DYNAMIC_HORIZON_MAX:
             raise RuleError(("horizon",),
                             f"horizon = {self.horizon} periods is more than the dynamic "
