@@ -209,7 +209,10 @@ def test_the_dynamic_prediction_needs_the_relaxed_formulation():
         DynamicPrediction(CHAIN.seed(), PERIOD, 2, 0.9, None)
 
 
-def test_options_record_the_hessian_they_use():
+def test_options_resolve_their_defaults_by_prediction():
+    assert MPCOptions().iteration_limit() == 50
+    assert MPCOptions(prediction="dynamic").iteration_limit() == 12
+    assert MPCOptions(prediction="dynamic", max_iter=30).iteration_limit() == 30
     assert MPCOptions().hessian_approximation() == "exact"
     assert MPCOptions(prediction="dynamic").hessian_approximation() == "gauss-newton"
     assert MPCOptions(prediction="dynamic", solver="fatrop").hessian_approximation() == "exact"

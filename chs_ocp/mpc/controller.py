@@ -272,7 +272,7 @@ class NMPC:
         # the first plan (no warm start yet) may take more than one solve's iterations (a
         # real-time iteration: up to max_iter steps)
         first = agent.plan_q is None
-        attempts = (1 if not first else self.options.max_iter if self.options.rti
+        attempts = (1 if not first else self.options.iteration_limit() if self.options.rti
                     else FIRST_PLAN_SOLVES)
         iterations = 0
         for _ in range(attempts):

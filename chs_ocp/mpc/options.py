@@ -25,8 +25,8 @@ from chs_ocp.config.params import SPEED_MAX
 from chs_ocp.mpc.program import MPCWeights
 from chs_ocp.sim.codegen import DEFAULT_FLAGS, find_compiler
 
-__all__ = ["DYNAMIC_HORIZON_MAX", "PREDICTION_MAX", "MPCOptions", "MPCStructure", "StepRecord",
-           "accepted", "compile_options", "solver_options"]
+__all__ = ["DYNAMIC_HORIZON_MAX", "DYNAMIC_MAX_ITER", "PREDICTION_MAX", "MPCOptions",
+           "MPCStructure", "StepRecord", "accepted", "compile_options", "solver_options"]
 
 
 class MPCStructure(StrEnum):
@@ -40,6 +40,11 @@ PREDICTION_MAX = 120.0
 """Longest prediction, ``horizon * period`` [s] (the kinematics are identified at one
 operating point; a longer look ahead only costs time)."""
 
+
+DYNAMIC_MAX_ITER = 12
+"""Default iteration limit of the dynamic prediction's solves: 12 Gauss-Newton iterations of
+the main job take at most 0.19 s, within its 0.2 s period (``benchmarks/bench_mpc.py``); the
+iterate is applied when it meets every row (:func:`accepted`)."""
 
 DYNAMIC_HORIZON_MAX = 50
 """Longest horizon of the dynamic prediction [periods]: the 3-MBC program has about 150
@@ -83,8 +88,8 @@ class MPCOptions:
         QP solver of ``"sqp"`` and of the RTI: ``"osqp"``, ``"qpoases"``, ``"qrqp"``.
     rti : bool
         Real-time iteration: one SQP step per period (sets ``solver`` to ``"sqp"``).
-    max_iter : int
-        Iteration limit of a full solve.
+    max_iter : int or None
+        Iteration limit of a full solve (None: :meth:`iteration_limit`'s default).
     soft : bool
         Slack-softened dolly and clearance constraints (default); False makes them hard.
     compile : str
@@ -135,7 +140,9 @@ class MPCOptions:
     qp_solver: Literal["osqp", "qpoases", "qrqp"] = choice("QP solver of sqp and of the RTI",
                                                            default="osqp")
     rti: bool = option("real-time iteration: one SQP step per period", default=False)
-    max_iter: int = integer("iteration limit of a full solve", default=50, ge=1, le=10_000)
+    max_iter: int | None = integer("iteration limit of a full solve (default: 50; 12 with "
+                                   "the dynamic prediction, so that a solve fits the 0.2 s "
+                                   "period)", default=None, ge=1, le=10_000)
     soft: bool = option("slack-softened dolly and clearance constraints", default=True)
     compile: Literal["auto", "jit", "none"] = choice(
         "compiled and cached C of the program's derivatives: auto (if there is a C "
@@ -160,6 +167,13 @@ class MPCOptions:
         "Hessian of the program: exact, gauss-newton (the cost's: no second derivatives of "
         "the dynamics), or auto (exact for the kinematic, gauss-newton for the dynamic "
         "prediction)", default="auto")
+
+    def iteration_limit(self) -> int:
+        """``max_iter``, its default resolved: 50, or :data:`DYNAMIC_MAX_ITER` with the
+        dynamic prediction."""
+        if self.max_iter is not None:
+            return self.max_iter
+        return DYNAMIC_MAX_ITER if self.prediction == "dynamic" else 50
 
     def hessian_approximation(self) -> str:
         """The Hessian used: ``hessian``, with ``"auto"`` resolved."""
@@ -275,13 +289,13 @@ def solver_options(options: MPCOptions) -> tuple[str, dict]:
     if options.solver == "fatrop":  # the program's stage-wise layout (program.py)
         return "fatrop", {
             "structure_detection": "auto", "print_time": False, "error_on_fail": False,
-            "fatrop": {"print_level": 0, "max_iter": options.max_iter, "tol": 1e-6,
+            "fatrop": {"print_level": 0, "max_iter": options.iteration_limit(), "tol": 1e-6,
                        "mu_init": 1e-3},
         }
     if options.rti or options.solver == "sqp":
         return "sqpmethod", {
             "qpsol": options.qp_solver, "qpsol_options": quiet_qp,
-            "max_iter": 1 if options.rti else options.max_iter,
+            "max_iter": 1 if options.rti else options.iteration_limit(),
             "print_header": False, "print_iteration": False, "print_status": False,
             "print_time": False, "error_on_fail": False,
             # the RTI takes one step and needs a convex QP; regularizing every full-SQP
@@ -293,7 +307,7 @@ def solver_options(options: MPCOptions) -> tuple[str, dict]:
     gauss_newton = options.hessian_approximation() == "gauss-newton"
     return "ipopt", {
         "print_time": False, "error_on_fail": False,
-        "ipopt": {"print_level": 0, "sb": "yes", "max_iter": options.max_iter,
+        "ipopt": {"print_level": 0, "sb": "yes", "max_iter": options.iteration_limit(),
                   "tol": 1e-4 if gauss_newton else 1e-6,
                   "acceptable_tol": 1e-3 if gauss_newton else 1e-4, "acceptable_iter": 3,
                   "warm_start_init_point": "yes", "mu_init": 1e-3,

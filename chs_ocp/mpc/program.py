@@ -3,14 +3,24 @@
 One builder serves both structures of :mod:`chs_ocp.mpc.controller`: the decision variables are the
 predicted poses and track speeds of a set of *free* MBCs (all of them for the centralized
 controller, one for each agent of the decentralized one); every other MBC's poses over the
-horizon are parameters (its neighbours' shared predictions). Multiple shooting on the
-kinematics of :mod:`chs_ocp.mpc.kinematic_model` over ``K`` periods ``T_s``, stage-wise variables
-``[q_0, u_0, q_1, u_1, σ_1, …, q_K, σ_K]`` (poses, track speeds, slacks).
+horizon are parameters (its neighbours' shared predictions). Multiple shooting over ``K``
+periods ``T_s`` on a prediction of :mod:`chs_ocp.mpc.prediction` (the identified kinematics:
+node states ``q`` the poses; or the model file's chain: ``q`` its whole scaled state, with
+Radau collocation variables ``c`` per stage), stage-wise variables::
+
+    stage k < K:  x_k = [q_k, v_k],  controls [u_k, c_k, σ_k (k >= 1)]
+    stage K:      x_K = [q_K, v_K],  controls [σ_K]
+
+``v_k`` is the track speed applied before node ``k`` (``v_0`` the input applied last), a
+state, so that no row couples two stages; every stage's rows start with its gaps (``q_{k+1}``
+and ``v_{k+1} = u_k``): the layout whose structure fatrop detects. The dynamic prediction's
+stage equations are one SX Function mapped over the stages (and its constraint Jacobian the
+mapped stage Jacobian), so that the compiled code holds them once.
 
 Cost (a sum over the nodes ``k = 1..K``, the last weighted ``terminal`` times more)::
 
     lateral e_y² + heading e_psi² + progress e_s²          per free MBC, about its reference
-  + track |u_k - u_ff,k|² + rate |u_k - u_k-1|²              per free MBC (u_-1: applied input)
+  + track |u_k - u_ff,k|² + rate |u_k - v_k|²                per free MBC (v_k = u_k-1)
   + dolly (e_D - e_mid)²                                    per dolly touching a free MBC
   + slack_linear σ + slack_quadratic σ²                     every slack
 
@@ -19,8 +29,10 @@ reference point and ``e_psi`` the heading error there (the reference point, tang
 feed-forward track speeds ``u_ff`` are parameters, computed from the mine path by the
 controller).
 
-Constraints: the shooting gaps; the initial poses; ``|u| <= V_max`` (bounds); ``|u_k -
-u_k-1| <= a_max T_s``; dolly travel ``e_min + m_d - σ <= e_D <= e_max - m_d + σ``; and for
+Constraints: the shooting gaps; the initial node state and applied input; ``|u| <= V_max``
+(bounds); ``|u_k - v_k| <= a_max T_s``; the prediction's node rows (dynamic: slips within
+the traction limit, pin forces within their rating, each softened by a slack); dolly
+travel ``e_min + m_d - σ <= e_D <= e_max - m_d + σ``; and for
 every body touching a free MBC and each of its ``M`` nearest obstacles the four corners
 beyond a *separating line* ``n . c >= h + margin - σ`` (the line, a parameter, is the
 separating axis of the body's predicted outline and the obstacle, recomputed every period
