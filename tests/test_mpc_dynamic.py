@@ -158,13 +158,17 @@ def test_dynamic_nmpc_steers_back_to_the_path_and_reports_its_limits():
 def test_the_summary_names_the_active_track_speed_limit():
     """A kinematic controller whose track-speed limit is barely above the reference speed
     rides it while it steers back from the offset: the summary gives the time at the limit
-    and the track, and a run too short for the route says so with the limit."""
-    options = MPCOptions(horizon=10, track_speed_max=0.52)
+    and the track, and a run too short for the route says so with the limit. A pin rating
+    of 1 N (every pin pulls more) is exceeded all the time."""
+    options = MPCOptions(horizon=10, track_speed_max=0.52, pin_force_max=1.0)
     controller = NMPC(CHAIN, STRAIGHT, None, options)
     result = run_nmpc(CHAIN, controller, _straight_start(), 6.0)
     entry = result.metrics["limits"]["track_speed"]
     assert entry["time_s"] > 0.5
     assert entry["signal"].startswith("Vt")
+    pins = result.metrics["limits"]["pin"]
+    assert pins["time_s"] == pytest.approx(6.0, abs=0.25)
+    assert pins["signal"] in ("F_PM_1", "F_PM_2")
     assert not result.metrics["route_completed"]
     assert "limits active: track speed" in result.message
 
