@@ -11,11 +11,12 @@ Radau collocation variables ``c`` per stage), stage-wise variables::
     stage k < K:  x_k = [q_k, v_k],  controls [u_k, c_k, σ_k (k >= 1)]
     stage K:      x_K = [q_K, v_K],  controls [σ_K]
 
-``v_k`` is the track speed applied before node ``k`` (``v_0`` the input applied last), a
-state, so that no row couples two stages; every stage's rows start with its gaps (``q_{k+1}``
-and ``v_{k+1} = u_k``): the layout whose structure fatrop detects. The dynamic prediction's
-stage equations are one SX Function mapped over the stages (and its constraint Jacobian the
-mapped stage Jacobian), so that the compiled code holds them once.
+``v_k`` is the track speed applied before node ``k`` (``v_0`` the input applied last): a
+state for fatrop and the dynamic prediction, so that no row couples two stages (the layout
+whose structure fatrop detects), else substituted (``v_k = u_{k-1}``: 10 % faster with IPOPT
+and sqpmethod). Every stage's rows start with its gaps (``q_{k+1}``, ``v_{k+1} = u_k``).
+The dynamic prediction's stage equations are one SX Function mapped over the stages (and its
+constraint Jacobian the mapped stage Jacobian), so that the compiled code holds them once.
 
 Cost (a sum over the nodes ``k = 1..K``, the last weighted ``terminal`` times more)::
 
@@ -251,18 +252,24 @@ def build_nlp(
     mid = 0.5 * (dolly.travel_min + dolly.travel_max)
     n_q, n_c = prediction.n_state, prediction.n_extra
 
-    variables = Packer([("q", (k_hor + 1, n_q)), ("v", (k_hor + 1, 2 * nf)),
+    # v_k as states, so that no row couples two stages: fatrop's layout, and the dynamic
+    # program's (measured with it); the kinematic program for IPOPT / sqpmethod is 10 %
+    # faster with v_k = u_k-1 substituted (benchmarks/README.md)
+    stagewise = solver == "fatrop" or prediction.mapped
+    variables = Packer([("q", (k_hor + 1, n_q)), ("v", (k_hor + 1, 2 * nf if stagewise else 0)),
                         ("u", (k_hor, 2 * nf)), ("c", (k_hor, n_c)),
                         ("slack", (k_hor, n_slack))])  # slack row k - 1: node k
     parameters = Packer([("q0", (n_q,)), ("poses", (k_hor + 1, 3 * n)), ("u_prev", (2 * nf,)),
                          ("ref", (k_hor + 1, nf, 3)), ("u_ff", (k_hor, 2 * nf)),
                          ("planes", (k_hor + 1, len(bodies), n_planes, 3))])
     q = [ca.SX.sym(f"q_{k}", n_q) for k in range(k_hor + 1)]
-    v = [ca.SX.sym(f"v_{k}", 2 * nf) for k in range(k_hor + 1)]
     u = [ca.SX.sym(f"u_{k}", 2 * nf) for k in range(k_hor)]
     c = [ca.SX.sym(f"c_{k}", n_c) for k in range(k_hor)]
     slack = [None] + [ca.SX.sym(f"slack_{k}", n_slack) for k in range(1, k_hor + 1)]
     p = ca.SX.sym("p", parameters.size)
+    u_prev = p[parameters.offsets["u_prev"] : parameters.offsets["u_prev"] + 2 * nf]
+    v = ([ca.SX.sym(f"v_{k}", 2 * nf) for k in range(k_hor + 1)] if stagewise
+         else [u_prev, *u])  # else the previous input itself
 
     def block(name: str, k: int) -> ca.SX:
         shape = parameters.shapes[name]
@@ -280,12 +287,13 @@ def build_nlp(
                 rows.mapped("gap", k, prediction.n_gap)
             else:
                 rows.add(prediction.stage(q[k], u[k], c[k], q[k + 1]), 0.0, 0.0, "gap", k)
-            rows.add(v[k + 1] - u[k], 0.0, 0.0, "gap_v", k)
+            if stagewise:
+                rows.add(v[k + 1] - u[k], 0.0, 0.0, "gap_v", k)
         if k == 0:
             q0 = p[parameters.offsets["q0"] : parameters.offsets["q0"] + n_q]
             rows.add(q[0] - q0, 0.0, 0.0, "initial", 0)
-            rows.add(v[0] - p[parameters.offsets["u_prev"] : parameters.offsets["u_prev"]
-                              + 2 * nf], 0.0, 0.0, "initial", 0)
+            if stagewise:
+                rows.add(v[0] - u_prev, 0.0, 0.0, "initial", 0)
         if k < k_hor:
             if mapped:
                 rows.mapped("collocation", k, prediction.n_path)
@@ -331,9 +339,10 @@ def build_nlp(
             rows.add(node.rows - sigma, -ca.inf, node.upper, node.kind, k)
 
     # Stage-wise order for the solver: (block, row) of every stage's pieces, in order.
-    stages = [[("q", k), ("v", k), ("u", k)] + ([("c", k)] if n_c else [])
+    with_v = [("v", k) for k in range(k_hor + 1)] if stagewise else [None] * (k_hor + 1)
+    stages = [[("q", k), *filter(None, [with_v[k]]), ("u", k)] + ([("c", k)] if n_c else [])
               + ([("slack", k - 1)] if k else []) for k in range(k_hor)]
-    stages.append([("q", k_hor), ("v", k_hor), ("slack", k_hor - 1)])
+    stages.append([("q", k_hor), *filter(None, [with_v[k_hor]]), ("slack", k_hor - 1)])
     symbols = {"q": q, "v": v, "u": u, "c": c, "slack": slack[1:]}
     w = ca.vertcat(*[symbols[name][row] for stage in stages for name, row in stage])
     order = np.concatenate([variables.offsets[name] + row * variables.shapes[name][1]
