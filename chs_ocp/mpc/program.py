@@ -281,7 +281,10 @@ def build_nlp(
     rows = _Rows()
     cost = 0.0
     rate = track_accel_max * period
+    q0 = p[parameters.offsets["q0"] : parameters.offsets["q0"] + n_q]
     for k in range(k_hor + 1):
+        if k == 0 and not stagewise:  # the earlier program's order
+            rows.add(q[0] - q0, 0.0, 0.0, "initial", 0)
         if k < k_hor:  # the gaps first (what fatrop's structure detection needs)
             if mapped:
                 rows.mapped("gap", k, prediction.n_gap)
@@ -289,11 +292,9 @@ def build_nlp(
                 rows.add(prediction.stage(q[k], u[k], c[k], q[k + 1]), 0.0, 0.0, "gap", k)
             if stagewise:
                 rows.add(v[k + 1] - u[k], 0.0, 0.0, "gap_v", k)
-        if k == 0:
-            q0 = p[parameters.offsets["q0"] : parameters.offsets["q0"] + n_q]
+        if k == 0 and stagewise:
             rows.add(q[0] - q0, 0.0, 0.0, "initial", 0)
-            if stagewise:
-                rows.add(v[0] - u_prev, 0.0, 0.0, "initial", 0)
+            rows.add(v[0] - u_prev, 0.0, 0.0, "initial", 0)
         if k < k_hor:
             if mapped:
                 rows.mapped("collocation", k, prediction.n_path)
