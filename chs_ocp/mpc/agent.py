@@ -79,10 +79,8 @@ class Agent:
         layout = self.layout
         slack = (np.zeros(layout.variables.shapes["slack"]) if self.plan_slack is None
                  else _advance(self.plan_slack, self.age + 1))
-        applied = (np.vstack([u_prev, guess_u]) if layout.variables.shapes["v"][1]
-                   else np.zeros(layout.variables.shapes["v"]))  # fatrop's layout only
-        start = {"x0": layout.variables.pack(q=guess_q, v=applied, u=guess_u, c=guess_c,
-                                             slack=slack),
+        start = {"x0": layout.variables.pack(q=guess_q, v=np.vstack([u_prev, guess_u]),
+                                             u=guess_u, c=guess_c, slack=slack),
                  "lam_x0": None, "lam_g0": None}
         if self.lam_x is not None and self.age == 0:  # multipliers one node on
             lam = self.lam_x.copy()

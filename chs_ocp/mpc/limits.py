@@ -77,9 +77,9 @@ def active_limits(plant: Model, result: Result, options: MPCOptions) -> dict[str
     limits["track_rate"] = _entry(change >= step * (1.0 - 1e-6), inputs, dt)
     terrain, length = plant.params.terrain, plant.params.mbcs[0].track_length
     slips = [f"slip_{side}_{i + 1}" for i in range(n) for side in "RL"]
-    usage = np.vectorize(lambda s: traction_usage(max(abs(s), 1e-12), terrain.shear_modulus,
-                                                  length))
-    values = np.column_stack([usage(np.asarray(out[k][:n_u])) for k in slips])
+    values = np.column_stack([
+        traction_usage(np.maximum(np.abs(out[k][:n_u]), 1e-12), terrain.shear_modulus, length)
+        for k in slips])
     limits["traction"] = _entry(values >= options.traction_limit, slips, dt)
     pins = [f"F_PM_{j + 1}" for j in range(plant.params.n_pig)]
     if options.pin_force_max is not None and pins:

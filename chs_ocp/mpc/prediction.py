@@ -24,7 +24,7 @@ sees ``x / scale``), so that a millimetre of bristle and a metre of position wei
 
 from __future__ import annotations
 
-import math
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -39,7 +39,7 @@ __all__ = ["DynamicPrediction", "KinematicPrediction", "NodeRows", "slip_limit",
            "traction_usage"]
 
 
-def traction_usage(slip: float, shear_modulus: float, length: float) -> float:
+def traction_usage(slip, shear_modulus: float, length: float):
     """Fraction of the floor's maximum thrust ``c A + W tan(phi)`` that a track at ``slip``
     develops under uniform pressure (Wong's 4.16 with ``j = s x``)::
 
@@ -47,13 +47,18 @@ def traction_usage(slip: float, shear_modulus: float, length: float) -> float:
 
     Parameters
     ----------
-    slip : float
+    slip : float or numpy.ndarray
         Slip ``s`` [-], > 0.
     shear_modulus, length : float
         ``K`` and the contact length ``l`` [m].
+
+    Returns
+    -------
+    float or numpy.ndarray
+        ``F / F_max`` [-], the shape of ``slip``.
     """
-    r = slip * length / shear_modulus
-    return 1.0 - (1.0 - math.exp(-r)) / r
+    r = np.asarray(slip, dtype=float) * length / shear_modulus
+    return 1.0 - (1.0 - np.exp(-r)) / r
 
 
 def slip_limit(fraction: float, shear_modulus: float, length: float) -> float:
@@ -65,13 +70,8 @@ def slip_limit(fraction: float, shear_modulus: float, length: float) -> float:
                   xtol=1e-14)
 
 
-STAGE_DIRECTIONS = 4
-"""Directions per call of the stage function's forward derivative (CasADi's default of up to
-64 unrolls a 25-direction derivative of every stage into the compiled code)."""
-
-
-class NodeRows:
-    """Rows of one kind at a node: ``lower <= rows - slack * sign <= upper``.
+class NodeRows(NamedTuple):
+    """Rows of one kind at a node, ``lower <= rows <= upper`` (softened by a slack).
 
     Attributes
     ----------
@@ -83,8 +83,10 @@ class NodeRows:
         Bounds.
     """
 
-    def __init__(self, kind: str, rows: ca.SX, lower: float, upper: float) -> None:
-        self.kind, self.rows, self.lower, self.upper = kind, rows, lower, upper
+    kind: str
+    rows: ca.SX
+    lower: float
+    upper: float
 
 
 class KinematicPrediction:
@@ -100,7 +102,6 @@ class KinematicPrediction:
         Control period [s].
     """
 
-    name = "kinematic"
     n_extra = 0
     mapped = False
     slack_kinds: tuple[str, ...] = ()
@@ -118,10 +119,6 @@ class KinematicPrediction:
     def poses(self, q):
         """Poses (3F) of a node state (symbolic or numeric, last axis)."""
         return q
-
-    def state_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds of a node state."""
-        return np.full(self.n_state, -np.inf), np.full(self.n_state, np.inf)
 
     def stage(self, q, u, c, q_next) -> ca.SX:
         """Equations ``= 0`` from node ``k`` to ``k + 1``."""
@@ -158,7 +155,6 @@ class DynamicPrediction:
         Rating of every pin [N]; None: no pin rows.
     """
 
-    name = "dynamic"
     mapped = True
 
     def __init__(self, model: Model, period: float, degree: int, traction: float,
@@ -168,17 +164,17 @@ class DynamicPrediction:
                              "([formulation] name = 'relaxed')")
         self.model, self.period, self.degree = model, float(period), int(degree)
         n = model.n_mbc
-        self.free = tuple(range(n))
         self.n_state = model.nx
         self.scale = model.state_scales()
         # a reference state for the residual's row scaling: the train at rest, straight
         x_ref = model.initial_state()
         self.dae = free_body_dae(model, residual_rows(model, x_ref, np.zeros(model.nu)))
-        self.n_w = unknown_scales(model).size
+        self._w_scale = unknown_scales(model)
+        self.n_w = self._w_scale.size
         self.n_extra = self.degree * (self.n_state + self.n_w)
         self.n_gap, self.n_path = self.n_state, self.n_extra
-        tau = ca.collocation_points(self.degree, "radau")
-        c_mat, d_vec, _ = ca.collocation_coeff(tau)
+        self._tau = np.asarray(ca.collocation_points(self.degree, "radau"))
+        c_mat, d_vec, _ = ca.collocation_coeff(list(self._tau))
         self._c, self._d = np.array(c_mat), np.array(d_vec).ravel()
         self.pose_cols = np.concatenate([np.arange(6 * i, 6 * i + 3) for i in range(n)])
         self.slip_cols = model.n_plant + np.arange(2 * n)
@@ -191,9 +187,11 @@ class DynamicPrediction:
         self._held = np.ones(model.nx)
         self._held[model.n_plant + 4 * n : model.nx] = 0.0
         self._step = dynamic_step(model, period)
-        w_guess = self.dae.guess
-        xs, us = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
-        self._guess = ca.Function("extra_guess", [xs, us], [w_guess(xs, us)])
+        q, q_next = ca.SX.sym("q", self.n_state), ca.SX.sym("q_next", self.n_state)
+        u, c = ca.SX.sym("u", model.nu), ca.SX.sym("c", self.n_extra)
+        self._stage = ca.Function("dynamic_stage", [q, u, c, q_next],
+                                  [*self.stage(q, u, c, q_next)],
+                                  ["q", "u", "c", "q_next"], ["gap", "collocation"])
 
     # ---------------------------------------------------------------- node states
     def measured(self, x: np.ndarray) -> np.ndarray:
@@ -205,10 +203,6 @@ class DynamicPrediction:
         if isinstance(q, np.ndarray):
             return q[..., self.pose_cols] * self.scale[self.pose_cols]
         return q[self.pose_cols.tolist()] * self.scale[self.pose_cols]
-
-    def state_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds of a node state (none: the traction rows are softened)."""
-        return np.full(self.n_state, -np.inf), np.full(self.n_state, np.inf)
 
     def _split(self, c):
         d, nx = self.degree, self.n_state
@@ -232,14 +226,10 @@ class DynamicPrediction:
         return q_next - end, ca.vertcat(*rows)
 
     def stage_function(self) -> ca.Function:
-        """:meth:`stage` as one SX Function ``(q, u, c, q_next) -> rows`` (the program maps
-        it over the stages, so that its compiled code and derivatives exist once)."""
-        q, q_next = ca.SX.sym("q", self.n_state), ca.SX.sym("q_next", self.n_state)
-        u, c = ca.SX.sym("u", self.model.nu), ca.SX.sym("c", self.n_extra)
-        # few directions per derivative call: the Jacobian's code stays one stage's size
-        return ca.Function("dynamic_stage", [q, u, c, q_next], [*self.stage(q, u, c, q_next)],
-                           ["q", "u", "c", "q_next"], ["gap", "collocation"],
-                           {"max_num_dir": STAGE_DIRECTIONS})
+        """:meth:`stage` as one SX Function ``(q, u, c, q_next) -> (gap, collocation)``,
+        built once (the program maps it over the stages, so that its compiled code and
+        derivatives exist once)."""
+        return self._stage
 
     def node_rows(self, q, c) -> list[NodeRows]:
         """Slips within the traction limit at the node; pin forces within their rating at the
@@ -247,8 +237,8 @@ class DynamicPrediction:
         slips = q[self.slip_cols.tolist()] * self.scale[self.slip_cols]
         rows = [NodeRows("traction", slips, -self.slip_max, self.slip_max)]
         if "pin" in self.slack_kinds and c is not None:
-            w = self._split(c)[1][0] * unknown_scales(self.model)
-            pins = [ca.sqrt(w[9 * j + 3] ** 2 + w[9 * j + 4] ** 2 + 1.0)
+            w = self._split(c)[1][0] * self._w_scale
+            pins = [ca.sqrt(w[9 * j + 3] ** 2 + w[9 * j + 4] ** 2 + 1.0)  # +1 N²: smooth at 0
                     for j in range(self.model.params.n_pig)]
             rows.append(NodeRows("pin", ca.vertcat(*pins), -np.inf, self.pin_force_max))
         return rows
@@ -260,12 +250,7 @@ class DynamicPrediction:
 
     def extra_guess(self, q: np.ndarray, u: np.ndarray, q_next: np.ndarray) -> np.ndarray:
         """Collocation states interpolated between the nodes, the chain's unknowns there."""
-        tau = np.asarray(ca.collocation_points(self.degree, "radau"))
-        xc = [(1.0 - t) * q + t * q_next for t in tau]
-        wc = [np.asarray(self._guess(x * self.scale, u)).ravel() for x in xc]
+        xc = [(1.0 - t) * q + t * q_next for t in self._tau]
+        wc = [np.asarray(self.dae.guess(x * self.scale, u)).ravel() for x in xc]
         return np.concatenate(xc + wc)
-
-    def state_names(self) -> tuple[str, ...]:
-        """Names of the node state's rows."""
-        return self.model.state_names
 

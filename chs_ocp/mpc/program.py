@@ -125,10 +125,13 @@ class Packer:
         self.size = size
 
     def pack(self, **values) -> np.ndarray:
-        """The flat vector of every block (missing blocks: zero)."""
+        """The flat vector of every block (missing blocks: zero; a block of size zero, which
+        a layout leaves out, takes no value)."""
         flat = np.zeros(self.size)
         for name, value in values.items():
-            self.view(flat, name)[...] = value
+            view = self.view(flat, name)
+            if view.size:
+                view[...] = value
         return flat
 
     def view(self, flat: np.ndarray, name: str) -> np.ndarray:
@@ -282,9 +285,15 @@ def build_nlp(
     cost = 0.0
     rate = track_accel_max * period
     q0 = p[parameters.offsets["q0"] : parameters.offsets["q0"] + n_q]
+
+    def initial() -> None:
+        rows.add(q[0] - q0, 0.0, 0.0, "initial", 0)
+        if stagewise:
+            rows.add(v[0] - u_prev, 0.0, 0.0, "initial", 0)
+
+    if not stagewise:  # the earlier program's order (the OCP's NMPC warm start depends on it)
+        initial()
     for k in range(k_hor + 1):
-        if k == 0 and not stagewise:  # the earlier program's order
-            rows.add(q[0] - q0, 0.0, 0.0, "initial", 0)
         if k < k_hor:  # the gaps first (what fatrop's structure detection needs)
             if mapped:
                 rows.mapped("gap", k, prediction.n_gap)
@@ -292,9 +301,8 @@ def build_nlp(
                 rows.add(prediction.stage(q[k], u[k], c[k], q[k + 1]), 0.0, 0.0, "gap", k)
             if stagewise:
                 rows.add(v[k + 1] - u[k], 0.0, 0.0, "gap_v", k)
-        if k == 0 and stagewise:
-            rows.add(q[0] - q0, 0.0, 0.0, "initial", 0)
-            rows.add(v[0] - u_prev, 0.0, 0.0, "initial", 0)
+        if k == 0 and stagewise:  # after stage 0's gaps
+            initial()
         if k < k_hor:
             if mapped:
                 rows.mapped("collocation", k, prediction.n_path)
@@ -340,10 +348,12 @@ def build_nlp(
             rows.add(node.rows - sigma, -ca.inf, node.upper, node.kind, k)
 
     # Stage-wise order for the solver: (block, row) of every stage's pieces, in order.
-    with_v = [("v", k) for k in range(k_hor + 1)] if stagewise else [None] * (k_hor + 1)
-    stages = [[("q", k), *filter(None, [with_v[k]]), ("u", k)] + ([("c", k)] if n_c else [])
+    def states(k: int) -> list[tuple[str, int]]:
+        return [("q", k), ("v", k)] if stagewise else [("q", k)]
+
+    stages = [[*states(k), ("u", k)] + ([("c", k)] if n_c else [])
               + ([("slack", k - 1)] if k else []) for k in range(k_hor)]
-    stages.append([("q", k_hor), *filter(None, [with_v[k_hor]]), ("slack", k_hor - 1)])
+    stages.append([*states(k_hor), ("slack", k_hor - 1)])
     symbols = {"q": q, "v": v, "u": u, "c": c, "slack": slack[1:]}
     w = ca.vertcat(*[symbols[name][row] for stage in stages for name, row in stage])
     order = np.concatenate([variables.offsets[name] + row * variables.shapes[name][1]
@@ -355,14 +365,14 @@ def build_nlp(
                                                     triangular=solver == "ipopt")}
     if solver == "fatrop":
         solver_options = {**solver_options, "equality": rows.equality()}
-    nlp, jac_g = rows.nlp(w, p, cost, prediction, variables, order, k_hor)
-    if jac_g is not None and solver == "ipopt":
+    nlp, jac_g = rows.nlp(w, p, cost, prediction, variables, order, k_hor,
+                          jacobian=solver == "ipopt")
+    if jac_g is not None:
         solver_options = {**solver_options, "jac_g": jac_g}
     nlp_solver = nlpsol(f"nmpc_{'_'.join(str(i + 1) for i in free)}", solver, nlp,
                         solver_options)
-    q_low, q_high = prediction.state_bounds()
-    lower = variables.pack(q=q_low, v=-np.inf, u=-track_speed_max, c=-np.inf, slack=0.0)
-    upper = variables.pack(q=q_high, v=np.inf, u=track_speed_max, c=np.inf,
+    lower = variables.pack(q=-np.inf, v=-np.inf, u=-track_speed_max, c=-np.inf, slack=0.0)
+    upper = variables.pack(q=np.inf, v=np.inf, u=track_speed_max, c=np.inf,
                            slack=np.inf if soft else 0.0)
     return NlpLayout(_Reordered(nlp_solver, order), variables, parameters, lower, upper,
                      np.array(rows.lower), np.array(rows.upper), tuple(free), bodies, links,
@@ -417,59 +427,50 @@ class _Rows:
                          for r, (kind, k, j) in enumerate(self.keys)])
 
     def nlp(self, w: ca.SX, p: ca.SX, cost: ca.SX, prediction: Prediction,
-            variables: Packer, order: np.ndarray,
-            k_hor: int) -> tuple[dict, ca.Function | None]:
-        """The program for ``nlpsol`` and, for MX, its ``jac_g``: SX when every row is SX;
-        else MX, the SX rows as one Function and the stage equations of ``prediction``
-        mapped over the stages."""
+            variables: Packer, order: np.ndarray, k_hor: int,
+            jacobian: bool) -> tuple[dict, ca.Function | None]:
+        """The program for ``nlpsol`` and, for MX with ``jacobian``, its ``jac_g``: SX when
+        every row is SX; else MX, the SX rows as one Function and the stage equations of
+        ``prediction`` mapped over the stages."""
         sx = [piece[1] for piece in self.pieces if piece[0] == "sx"]
         if len(sx) == len(self.pieces):
             return {"x": w, "p": p, "f": cost, "g": ca.vertcat(*sx)}, None
-        inner = ca.Function("nmpc_rows", [w, p], [cost, *sx])
         w_mx, p_mx = ca.MX.sym("w", w.numel()), ca.MX.sym("p", p.numel())
-        outputs = inner(w_mx, p_mx)
+        outputs = ca.Function("nmpc_rows", [w, p], [cost, *sx])(w_mx, p_mx)
         where = np.empty_like(order)
         where[order] = np.arange(order.size)  # flat block index -> position in w
 
-        def columns(name: str, count: int) -> ca.MX:
+        def positions(name: str, k: int, count: int = 1) -> np.ndarray:
+            """Positions in ``w`` of rows ``k .. k + count - 1`` of block ``name``."""
             width = variables.shapes[name][1]
-            flat = variables.offsets[name] + np.arange(count * width)
-            return ca.reshape(w_mx[where[flat].tolist()], width, count)
+            return where[variables.offsets[name] + k * width + np.arange(count * width)]
 
-        states = columns("q", k_hor + 1)
-        stage = prediction.stage_function().map(k_hor, "serial")
-        gap, path = stage(states[:, :-1], columns("u", k_hor), columns("c", k_hor),
-                          states[:, 1:])
+        def columns(name: str, count: int) -> ca.MX:
+            return ca.reshape(w_mx[positions(name, 0, count).tolist()],
+                              variables.shapes[name][1], count)
+
+        stage = prediction.stage_function()
+        q = columns("q", k_hor + 1)
+        inputs = (q[:, :-1], columns("u", k_hor), columns("c", k_hor), q[:, 1:])
+        gap, path = stage.map(k_hor, "serial")(*inputs)
         stage_rows = {"gap": gap, "collocation": path}
         g, next_sx = [], iter(outputs[1:])
         for piece in self.pieces:
             g.append(next(next_sx) if piece[0] == "sx" else stage_rows[piece[1]][:, piece[2]])
         nlp = {"x": w_mx, "p": p_mx, "f": outputs[0], "g": ca.vertcat(*g)}
-        return nlp, self._jacobian(w, p, sx, nlp, prediction, variables, where, k_hor)
+        if not jacobian:
+            return nlp, None
 
-    def _jacobian(self, w, p, sx, nlp, prediction, variables, where, k_hor) -> ca.Function:
-        """``jac_g`` of the MX program, assembled from the SX rows' sparse Jacobian and the
-        stage function's Jacobian mapped over the stages (CasADi's own would differentiate
-        the whole program forward in 25 directions, unrolled: tens of MB of C)."""
-        rows_sx = ca.vertcat(*sx)
-        inner = ca.Function("nmpc_rows_jac", [w, p], [ca.jacobian(rows_sx, w)])
-        jac_sx = inner(nlp["x"], nlp["p"])
-        stage = prediction.stage_function()
+        # jac_g from the SX rows' sparse Jacobian and the stage Jacobian mapped over the
+        # stages (CasADi's own differentiates the whole MX program forward in 25 directions,
+        # unrolled: tens of MB of C)
+        jac_sx = ca.Function("nmpc_rows_jac", [w, p],
+                             [ca.jacobian(ca.vertcat(*sx), w)])(w_mx, p_mx)
         args = [ca.SX.sym(name, stage.sparsity_in(i)) for i, name in enumerate(stage.name_in())]
         local = ca.vertcat(*args)
-        gap, path = stage(*args)
         jac_stage = ca.Function("dynamic_stage_jac", args,
-                                [ca.jacobian(gap, local), ca.jacobian(path, local)])
-        w_mx = nlp["x"]
-
-        def columns(name: str, count: int) -> ca.MX:
-            width = variables.shapes[name][1]
-            flat = variables.offsets[name] + np.arange(count * width)
-            return ca.reshape(w_mx[where[flat].tolist()], width, count)
-
-        q = columns("q", k_hor + 1)
-        mapped = jac_stage.map(k_hor, "serial")(q[:, :-1], columns("u", k_hor),
-                                                columns("c", k_hor), q[:, 1:])
+                                [ca.jacobian(out, local) for out in stage(*args)])
+        jac_mapped = jac_stage.map(k_hor, "serial")(*inputs)
         n_local = local.numel()
         blocks, start = [], 0
         for piece in self.pieces:
@@ -479,21 +480,14 @@ class _Rows:
                 start += count
                 continue
             k = piece[2]
-            block = mapped[0 if piece[1] == "gap" else 1][:, k * n_local : (k + 1) * n_local]
-            flat = np.concatenate([
-                variables.offsets["q"] + k * variables.shapes["q"][1]
-                + np.arange(variables.shapes["q"][1]),
-                variables.offsets["u"] + k * variables.shapes["u"][1]
-                + np.arange(variables.shapes["u"][1]),
-                variables.offsets["c"] + k * variables.shapes["c"][1]
-                + np.arange(variables.shapes["c"][1]),
-                variables.offsets["q"] + (k + 1) * variables.shapes["q"][1]
-                + np.arange(variables.shapes["q"][1])])
+            block = jac_mapped[0 if piece[1] == "gap" else 1][:, k * n_local : (k + 1) * n_local]
+            cols = np.concatenate([positions("q", k), positions("u", k), positions("c", k),
+                                   positions("q", k + 1)])
             select = ca.DM(ca.Sparsity.triplet(n_local, w.numel(), list(range(n_local)),
-                                               where[flat].tolist()), 1.0)
+                                               cols.tolist()), 1.0)
             blocks.append(ca.mtimes(block, select))
-        return ca.Function("nlp_jac_g", [nlp["x"], nlp["p"]], [nlp["g"], ca.vertcat(*blocks)],
-                           ["x", "p"], ["g", "jac_g_x"])
+        return nlp, ca.Function("nlp_jac_g", [w_mx, p_mx], [nlp["g"], ca.vertcat(*blocks)],
+                                ["x", "p"], ["g", "jac_g_x"])
 
 
 def _cost_hessian(w: ca.SX, p: ca.SX, cost: ca.SX, n_g: int, triangular: bool) -> ca.Function:

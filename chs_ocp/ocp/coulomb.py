@@ -26,9 +26,10 @@ import casadi as ca
 import numpy as np
 
 from chs_ocp.config.params import GRAVITY
-from chs_ocp.ocp.statement import OCP, unknown_scales
+from chs_ocp.ocp.statement import OCP
 from chs_ocp.ocp.transcription import SemiExplicitDAE
 from chs_ocp.physics import smooth
+from chs_ocp.physics.free_body import unknown_scales
 
 __all__ = ["SPEED_SCALE", "complementarity_dae"]
 

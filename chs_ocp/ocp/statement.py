@@ -30,10 +30,10 @@ import numpy as np
 from chs_ocp.config.declare import declared, quantity
 from chs_ocp.config.params import SPEED_MAX
 from chs_ocp.ocp.transcription import SemiExplicitDAE
-from chs_ocp.physics.free_body import free_body_dae, residual_rows, unknown_scales
+from chs_ocp.physics.free_body import free_body_dae, residual_rows
 from chs_ocp.physics.model import Model
 
-__all__ = ["MAX_REACH", "OCP", "Constraint", "Objective", "TrackLimits", "unknown_scales"]
+__all__ = ["MAX_REACH", "OCP", "Constraint", "Objective", "TrackLimits"]
 
 #: Largest lateral offset of a pin in its dolly's frame, as a fraction of the pig length, at
 #: every node (the loop closure has no solution at 1).
