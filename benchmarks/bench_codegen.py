@@ -15,7 +15,7 @@ times are cold:
   cvodes (the default) and rk4 (20 substeps, 2.5 ms), ``SimOptions(compile="never")`` and
   ``"auto"`` (warm cache) side by side (interleaved repeats): median wall time of the whole
   ``simulate()`` call, real-time factors, the largest state difference between the two;
-- NMPC: the main job's (``problems/crosscut_turn.toml``) centralized program (ipopt) and its
+- NMPC: the main job's (``problems/crosscut_turn_10m.toml``) centralized program (ipopt) and its
   real-time iteration (sqpmethod), 20 s closed loops with ``mpc.compile = "none"`` and
   ``"auto"``: the extra build time of the first compiled run (its compilation) and of a run
   with a warm cache, and the median solve time per control period (median over repeats).
@@ -48,7 +48,7 @@ from chs_ocp.sim import codegen
 MODELS = {"1 MBC": common.REPO_ROOT / "models" / "mbc_coal_dust.toml",
           "3-MBC train": common.REPO_ROOT / "models" / "chs_3mbc.toml"}
 TURN = common.REPO_ROOT / "problems" / "open_loop_turn.toml"
-MAIN_JOB = common.REPO_ROOT / "problems" / "crosscut_turn.toml"
+MAIN_JOB = common.REPO_ROOT / "problems" / "crosscut_turn_10m.toml"
 NMPC = {"NMPC centralized (ipopt)": {"mpc.structure": "centralized"},
         "NMPC centralized RTI (sqpmethod)": {"mpc.structure": "centralized", "mpc.rti": True}}
 

@@ -1,6 +1,6 @@
 """Closed-loop NMPC of the main job: solve times, tracking and clearance (issue 5 item 4).
 
-Every row is one full closed-loop run of ``problems/crosscut_turn.toml`` (the 3-MBC train
+Every row is one full closed-loop run of ``problems/crosscut_turn_10m.toml`` (the 3-MBC train
 through the 90 deg turn, 0.2 s period, 4 s horizon, measurement noise as in the file) on the
 full nonlinear plant, run one after the other on the same machine:
 
@@ -30,7 +30,7 @@ import common
 from chs_ocp.runs.mpc import run_mpc
 from chs_ocp.runs.scenario import load_scenario
 
-SCENARIO = common.REPO_ROOT / "problems" / "crosscut_turn.toml"
+SCENARIO = common.REPO_ROOT / "problems" / "crosscut_turn_10m.toml"
 COLUMNS = (
     common.Column("controller", "controller"),
     common.Column("compile", "code"),
@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
               f"median {rows[-1]['median_ms']:.2f} ms, clearance "
               f"{rows[-1]['min_clearance_m']:.3f} m", flush=True)
     notes = [
-        "One full run of problems/crosscut_turn.toml per row (150 s of simulated time, 750 "
+        "One full run of problems/crosscut_turn_10m.toml per row (150 s of simulated time, 750 "
         "control periods, measurement noise of the file), run one after the other in this "
         "process; solve times per control period, all agents summed.",
         "plant: terrain keys of the simulated plant that differ from the model file (the "

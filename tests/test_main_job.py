@@ -1,4 +1,4 @@
-"""The main job in the default run: ``chs-ocp run problems/crosscut_turn.toml``, whole route.
+"""The easy case of the main job, whole route: ``chs-ocp run problems/crosscut_turn_10m.toml``.
 
 Closed-loop centralized NMPC (IPOPT) of the 3-MBC train on the full nonlinear plant, 150 s,
 through the 90 deg turn into the crosscut, from 0.3 m off the path with the file's measurement
@@ -25,22 +25,18 @@ fallbacks               0       0                0         0
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 import pytest
+from job_checks import Job, run_job, shapely_clearances
 from scipy.spatial import cKDTree
-from shapely.geometry import Polygon
 
-from chs_ocp.cli import EXIT_OK, main
-from chs_ocp.runs.scenario import Scenario, load_scenario
-from chs_ocp.sim.results import Result, load_result
+from chs_ocp.cli import EXIT_OK
 
 ROOT = Path(__file__).resolve().parents[1]
-MAIN_JOB = ROOT / "problems" / "crosscut_turn.toml"
+MAIN_JOB = ROOT / "problems" / "crosscut_turn_10m.toml"
 SETS = {"mpc.compile": "none"}
 FILES = ("result.npz", "summary.json", "path.png", "tracking.png", "clearances.png",
          "controller.png", "dollies.png", "animation.gif")
@@ -48,31 +44,10 @@ SETTLED = 10.0
 """Time after which the initial 0.3 m offset is removed [s] (README: "about 5 s")."""
 
 
-class Job(NamedTuple):
-    """One run of the main job: exit code, output directory, the result loaded back from it,
-    its ``summary.json`` and the scenario."""
-
-    code: int
-    out: Path
-    result: Result
-    summary: dict
-    scenario: Scenario
-
-
 @pytest.fixture(scope="module")
 def job(tmp_path_factory) -> Job:
     """The main job, run once through the command line."""
-    out = tmp_path_factory.mktemp("crosscut_turn")
-    argv = ["run", str(MAIN_JOB), "--out", str(out), "--quiet"]
-    for key, value in SETS.items():
-        argv += ["--set", f"{key}={value}"]
-    code = main(argv)
-
-    def refuse(name):
-        raise ValueError(f"summary.json: non-standard JSON constant {name}")
-
-    summary = json.loads((out / "summary.json").read_text(), parse_constant=refuse)
-    return Job(code, out, load_result(out), summary, load_scenario(MAIN_JOB, SETS))
+    return run_job(MAIN_JOB, SETS, tmp_path_factory.mktemp("crosscut_turn"))
 
 
 @pytest.fixture(scope="module")
@@ -97,44 +72,11 @@ def frenet(job):
     return np.column_stack(lateral), np.column_stack(heading)
 
 
-def _rectangle(centre, angle: float, length: float, width: float) -> Polygon:
-    u = np.array([math.cos(angle), math.sin(angle)]) * length / 2
-    n = np.array([-math.sin(angle), math.cos(angle)]) * width / 2
-    c = np.asarray(centre, dtype=float)
-    return Polygon([c + u + n, c - u + n, c - u - n, c + u - n])
-
-
 @pytest.fixture(scope="module")
 def outlines(job):
     """Exact clearance (n, 5) of MBCs 1-3 and pigs 1-2 by shapely (GEOS distances), and the
-    largest loop-closure error of the pigs [m].
-
-    The MBC footprints come from the poses, each pig from its two ends: the rear pin of MBC
-    i (``rear_pin_offset`` behind its centre) and the dolly on MBC i+1 at the recorded
-    ``e_D``; the pig is the ``pig.length x pig.width`` bar between them.
-    """
-    res, scenario = job.result, job.scenario
-    params = scenario.load_model().params
-    obstacles = [Polygon(v) for v in scenario.mine.obstacles()]
-    pose = np.stack([np.column_stack([res.state(f"{n}_{i}") for n in ("X", "Y", "theta")])
-                     for i in (1, 2, 3)], axis=1)  # (n, 3, 3)
-    clearance = np.empty((res.t.size, 5))
-    closure = 0.0
-    for k, q in enumerate(pose):
-        bodies = [_rectangle(q[i, :2], q[i, 2], m.body_length, m.body_width)
-                  for i, m in enumerate(params.mbcs)]
-        for j in range(params.n_pig):
-            front, rear = q[j], q[j + 1]
-            pin = front[:2] - params.mbcs[j].rear_pin_offset * np.array(
-                [math.cos(front[2]), math.sin(front[2])])
-            dolly = rear[:2] + res.outputs[f"e_D_{j + 2}"][k] * np.array(
-                [math.cos(rear[2]), math.sin(rear[2])])
-            axis = pin - dolly
-            closure = max(closure, abs(math.hypot(*axis) - params.pig.length))
-            bodies.append(_rectangle((pin + dolly) / 2, math.atan2(axis[1], axis[0]),
-                                     params.pig.length, params.pig.width))
-        clearance[k] = [min(body.distance(o) for o in obstacles) for body in bodies]
-    return clearance, closure
+    largest loop-closure error of the pigs [m] (:func:`outlines.shapely_clearances`)."""
+    return shapely_clearances(job.result, job.scenario)
 
 
 def test_the_route_is_completed_without_fallback(job):

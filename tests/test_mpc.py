@@ -38,7 +38,7 @@ from chs_ocp.sim.results import load_result
 ROOT = Path(__file__).resolve().parents[1]
 ONE = load_model(ROOT / "models" / "mbc_coal_dust.toml")
 CHAIN = load_model(ROOT / "models" / "chs_3mbc.toml")
-MAIN_JOB = ROOT / "problems" / "crosscut_turn.toml"
+MAIN_JOB = ROOT / "problems" / "crosscut_turn_10m.toml"
 STRAIGHT = MinePath.from_segments((0.0, 0.0, 0.0), [Straight(120.0)])
 
 

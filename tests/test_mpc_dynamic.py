@@ -26,7 +26,7 @@ from chs_ocp.sim.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 CHAIN = load_model(ROOT / "models" / "chs_3mbc.toml")
-MAIN_JOB = ROOT / "problems" / "crosscut_turn.toml"
+MAIN_JOB = ROOT / "problems" / "crosscut_turn_10m.toml"
 STRAIGHT = MinePath.from_segments((0.0, 0.0, 0.0), [Straight(120.0)])
 PERIOD = 0.2
 

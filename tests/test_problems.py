@@ -166,7 +166,7 @@ def test_crosscut_turn_nmpc_completes_the_route(tmp_path):
     settles into 3 cm within 10 s (README: about 5 s; measured 4.2 - 5.4 s), after which the
     RMS lateral offset is under the README's 2 cm (measured 2.3 mm); clearance at least the
     NMPC's margin (0.1 m)."""
-    run_script("crosscut_turn", tmp_path, "--set", "initial.s_head=100",
+    run_script("crosscut_turn_10m", tmp_path, "--set", "initial.s_head=100",
                "--set", "mpc.t_final=26", "--set", "mpc.compile=none", "--quiet")
     assert_files(tmp_path, *SIMULATION_FILES, *TRAIN_FILES, *MPC_FILES)
     res = load_result(tmp_path)

@@ -249,7 +249,7 @@ def test_runs_work_on_a_relaxed_plant(tmp_path, monkeypatch):
     assert seed.success and relaxed.success and relaxed.x.shape[1] == 32
     assert relaxed.metrics["min_clearance_m"] == pytest.approx(seed.metrics["min_clearance_m"],
                                                                abs=1e-3)
-    mpc = _plant_run("crosscut_turn", {"mpc.t_final": 20.0, "mpc.noise.position": 0.0,
+    mpc = _plant_run("crosscut_turn_10m", {"mpc.t_final": 20.0, "mpc.noise.position": 0.0,
                                        "model.formulation.name": "relaxed"}, tmp_path / "mpc")
     metrics = mpc.metrics  # success needs the whole route (150 s): the first 20 s here
     assert metrics["fallbacks"] == 0 and metrics["min_clearance_m"] > 0.3

@@ -293,7 +293,7 @@ def test_linearize_run_needs_its_table(tmp_path):
     assert info.value.key == "linearize"
 
 
-CROSSCUT = ROOT / "problems" / "crosscut_turn.toml"
+CROSSCUT = ROOT / "problems" / "crosscut_turn_10m.toml"
 PANEL = {"entry_width": 10.0, "crosscut_width": 10.0, "pillar_length": 24.0,
          "pillar_width": 18.0, "crosscut_angle_deg": 90.0, "n_entries": 3, "n_crosscuts": 1}
 
@@ -302,12 +302,12 @@ PANEL = {"entry_width": 10.0, "crosscut_width": 10.0, "pillar_length": 24.0,
     # a table that the --set creates is the --set's (open_loop_turn has no [ocp])
     ("open_loop_turn.toml", {"ocp.intervals": 10}, "ocp.problem"),
     # a rule between keys names the one the --set changed, set by key or as a whole table
-    ("crosscut_turn.toml", {"mine.n_crosscuts": 1}, "mine.n_crosscuts"),
-    ("crosscut_turn.toml", {"mine": PANEL}, "mine.n_crosscuts"),
-    ("crosscut_turn.toml", {"path.crosscut": 4}, "path.crosscut"),
+    ("crosscut_turn_10m.toml", {"mine.n_crosscuts": 1}, "mine.n_crosscuts"),
+    ("crosscut_turn_10m.toml", {"mine": PANEL}, "mine.n_crosscuts"),
+    ("crosscut_turn_10m.toml", {"path.crosscut": 4}, "path.crosscut"),
     # transition_length <= |angle| radius: the turn's key that was set
-    ("crosscut_turn.toml", {"path.radius": 0.6}, "path.radius"),
-    ("crosscut_turn.toml", {"path.transition_length": 100.0}, "path.transition_length"),
+    ("crosscut_turn_10m.toml", {"path.radius": 0.6}, "path.radius"),
+    ("crosscut_turn_10m.toml", {"path.transition_length": 100.0}, "path.transition_length"),
     ("open_loop_turn.toml", {"initial.s_head": 1.0}, "initial.s_head"),
 ])
 def test_errors_caused_by_a_set_name_it_and_its_key(file, sets, key):

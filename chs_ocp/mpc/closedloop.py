@@ -21,6 +21,7 @@ from chs_ocp.mine.clearance import exact_clearances
 from chs_ocp.mine.layout import MineLayout
 from chs_ocp.mpc.controller import NMPC
 from chs_ocp.mpc.limits import active_limits
+from chs_ocp.mpc.reference import PlanReference
 from chs_ocp.physics.model import Model
 from chs_ocp.sim.results import Result
 
@@ -110,6 +111,34 @@ def _log_outputs(controller: NMPC, n: int) -> dict[str, np.ndarray]:
     return out
 
 
+def _plan_tracking(reference: PlanReference, log_t: np.ndarray, result: Result,
+                   n_mbc: int) -> tuple[dict[str, np.ndarray], dict]:
+    """Outputs ``plan_phase_s``, ``plan_x_i``, ``plan_y_i`` (MBC i's planned position at the
+    controller's phase) and ``plan_error_i`` (the distance of its centre from there), and
+    their metrics."""
+    motion = reference.motion
+    phase = np.interp(result.t, log_t, reference.phases)
+    planned, _, _ = motion.at(phase)
+    error = np.hypot(result.x[:, 0 : 6 * n_mbc : 6] - planned[:, :, 0],
+                     result.x[:, 1 : 6 * n_mbc : 6] - planned[:, :, 1])
+    outputs = {"plan_phase_s": phase,
+               **{f"plan_error_{i + 1}": error[:, i] for i in range(n_mbc)},
+               **{f"plan_{c}_{i + 1}": planned[:, i, k] for i in range(n_mbc)
+                  for k, c in enumerate("xy")}}
+    reached = np.flatnonzero(np.asarray(reference.phases) >= motion.duration - 1e-9)
+    end = float(log_t[reached[0]]) if reached.size else None
+    run_duration = motion.duration / reference.rate  # the plan at the reference's rate
+    metrics = {
+        "plan_duration_s": run_duration,
+        "plan_lead_in_s": motion.lead_in_s,
+        "plan_rms_error_m": np.sqrt(np.mean(error**2, axis=0)).tolist(),
+        "plan_max_error_m": error.max(axis=0).tolist(),
+        "plan_end_reached_s": end,
+        "plan_delay_s": None if end is None else end - run_duration,
+    }
+    return outputs, metrics
+
+
 def run_nmpc(
     plant: Model,
     controller: NMPC,
@@ -150,12 +179,19 @@ def run_nmpc(
         (:func:`chs_ocp.control.pathfollow.run_closed_loop`),
         ``clearance_mbc_i``, ``clearance_pig_i`` (with a layout), ``mpc_solve_time_s``,
         ``mpc_iterations``, ``mpc_max_slack_m``, ``mpc_fallback`` (0 none, 1 shifted plan,
-        2 stop); metrics of :func:`chs_ocp.control.pathfollow.path_metrics` plus
+        2 stop), with a plan reference ``plan_phase_s``, ``plan_x_i``, ``plan_y_i`` (the
+        planned position at the phase) and ``plan_error_i`` (the centre's distance from it
+        [m]); metrics of
+        :func:`chs_ocp.control.pathfollow.path_metrics` plus
         ``control_period_s``, ``solve_time_s`` (``median``, ``p95``, ``max``, ``mean``),
         ``iterations``, ``fallbacks``, ``fallback_kinds``, ``max_slack_m``, ``build_time_s``,
         ``final_progress_m`` per MBC, ``route_completed``, ``limits``
         (:func:`chs_ocp.mpc.limits.active_limits`) and ``time_at_<limit>_limit_s`` for each
-        of them. ``success``: the run completed,
+        of them, with a plan reference ``plan_duration_s`` (with the lead-in, at the
+        reference's rate), ``plan_lead_in_s``,
+        ``plan_rms_error_m``, ``plan_max_error_m`` (per MBC), ``plan_end_reached_s`` (when
+        the phase reached the plan's end, None if never) and ``plan_delay_s`` (that time
+        minus the plan's duration). ``success``: the run completed,
         the route too, no body touched a pillar and every dolly stayed within its travel.
     """
     sensor = NoisySensor(controller, NoiseSpec() if noise is None else noise)
@@ -177,6 +213,12 @@ def run_nmpc(
         result.outputs.update({k: v for k, v in clearances.items() if k != "min_clearance"})
     result.outputs.update(_log_outputs(controller, result.t.size))
     metrics = dict(result.metrics)
+    if isinstance(controller.reference, PlanReference) and controller.log:
+        outputs, tracking = _plan_tracking(controller.reference,
+                                           np.array([r.t for r in controller.log]), result,
+                                           plant.n_mbc)
+        result.outputs.update(outputs)
+        metrics.update(tracking)
     metrics.update(controller.statistics())
     stop = controller.stop_progress
     final = np.array([result.outputs[f"s_{i + 1}"][-1] for i in range(plant.n_mbc)])

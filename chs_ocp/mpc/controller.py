@@ -3,11 +3,11 @@
 :class:`NMPC` is a controller with the step protocol ``step(t, x) -> u`` (callable as ``u(t,
 x)``, so it plugs into :func:`chs_ocp.sim.simulate`). Every control period it
 
-1. projects every MBC on the mine path (:class:`chs_ocp.control.pathfollow.PathTracker`) and
-   lays out the reference over the horizon: reference points advancing at the scenario speed
-   from each MBC's own progress (stopping at the end of the route), with the feed-forward
-   track speeds of the path curvature
-   (:meth:`chs_ocp.mpc.kinematic_model.KinematicParams.track_speeds`);
+1. lays out the reference over the horizon (:mod:`chs_ocp.mpc.reference`): by default every
+   MBC along the mine path (reference points advancing at the scenario speed from each MBC's
+   own progress, stopping at the end of the route, with the feed-forward track speeds of the
+   path curvature); or the poses, track speeds and dolly positions of a planned maneuver
+   (:class:`chs_ocp.mpc.reference.PlanReference`);
 2. shifts the previous plan one period (the warm start of :mod:`chs_ocp.mpc.agent`; the first
    plan is the feed-forward rolled out through the kinematics) and, from its predicted body
    outlines, the separating line between every body and each of its nearest pillars
@@ -48,7 +48,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from chs_ocp.control.pathfollow import PathTracker
 from chs_ocp.mine.clearance import obstacles_near
 from chs_ocp.mine.layout import MineLayout
 from chs_ocp.mine.path import Path
@@ -64,6 +63,7 @@ from chs_ocp.mpc.options import (
 )
 from chs_ocp.mpc.prediction import DynamicPrediction, KinematicPrediction
 from chs_ocp.mpc.program import NlpLayout, Prediction, build_nlp
+from chs_ocp.mpc.reference import PathReference, Reference
 from chs_ocp.mpc.separation import obstacle, separating_planes
 from chs_ocp.physics.model import Model
 from chs_ocp.sim.codegen import CompileError, compiled_nlpsol
@@ -103,7 +103,9 @@ class NMPC:
         ``options.design_radius`` (:func:`chs_ocp.mpc.kinematic_model.identify_kinematics`).
     stop_progress : sequence of float, optional
         Progress at which each MBC stops [m] (default: MBC 1 at the end of the path, the
-        others at their initial distance behind it).
+        others at their initial distance behind it); the path reference's.
+    reference : PathReference or PlanReference, optional
+        What the MBCs track (default: the path, :class:`PathReference` at ``options.speed``).
 
     Attributes
     ----------
@@ -130,7 +132,8 @@ class NMPC:
     def __init__(self, model: Model, path: Path, layout: MineLayout | None = None,
                  options: MPCOptions | None = None,
                  kinematics: KinematicParams | None = None,
-                 stop_progress: Sequence[float] | None = None) -> None:
+                 stop_progress: Sequence[float] | None = None,
+                 reference: Reference | None = None) -> None:
         self.model = model
         self.path = path
         self.options = opts = MPCOptions() if options is None else options
@@ -142,15 +145,18 @@ class NMPC:
                              f"{0.5 * (dolly.travel_max - dolly.travel_min)} m)")
         self.kinematics = kin = (identify_kinematics(model, opts.speed, opts.design_radius)
                                  if kinematics is None else kinematics)
-        kappa = float(np.max(np.abs(path.point(path.grid)[3])))
-        needed = float(np.max(np.abs(kin.track_speeds(np.full(model.n_mbc, opts.speed),
-                                                      np.full(model.n_mbc, kappa)))))
-        if needed > opts.track_speed_max:
-            raise ValueError(f"MPCOptions.speed = {opts.speed} m/s needs track speeds of "
-                             f"{needed:.3f} m/s in the tightest turn of the path (radius "
-                             f"{1.0 / kappa:.2f} m), above track_speed_max = "
-                             f"{opts.track_speed_max} m/s")
-        self._stop = None if stop_progress is None else np.asarray(stop_progress, float)
+        if reference is None:
+            kappa = float(np.max(np.abs(path.point(path.grid)[3])))
+            needed = float(np.max(np.abs(kin.track_speeds(np.full(model.n_mbc, opts.speed),
+                                                          np.full(model.n_mbc, kappa)))))
+            if needed > opts.track_speed_max:
+                raise ValueError(f"MPCOptions.speed = {opts.speed} m/s needs track speeds of "
+                                 f"{needed:.3f} m/s in the tightest turn of the path (radius "
+                                 f"{1.0 / kappa:.2f} m), above track_speed_max = "
+                                 f"{opts.track_speed_max} m/s")
+            reference = PathReference(model, path, kin, opts.period, opts.horizon, opts.speed,
+                                      opts.track_speed_max, stop_progress)
+        self.reference = reference
         self.obstacles = ([] if layout is None else
                           [obstacle(layout.obstacles()[k]) for k in
                            obstacles_near(layout, path, opts.obstacle_distance)])
@@ -201,9 +207,8 @@ class NMPC:
     # ------------------------------------------------------------------ state of the loop
     def reset(self) -> None:
         """Forget the plans and the applied input (a new run)."""
-        self._tracker = PathTracker(self.model, self.path)
+        self.reference.reset()
         self._u_applied: np.ndarray | None = None
-        self._stop_at = self._stop
         for agent in self._agents:
             agent.forget()
         self.log: list[StepRecord] = []
@@ -214,38 +219,17 @@ class NMPC:
 
     @property
     def stop_progress(self) -> np.ndarray | None:
-        """Progress at which each MBC stops (N,) [m] (set by the first step by default)."""
-        return self._stop_at
-
-    # ------------------------------------------------------------------ the reference
-    def _reference(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Reference poses (K+1, N, 3) and feed-forward track speeds (K, 2N).
-
-        The reference heading is the path's minus the steady sideslip of the kinematics
-        (:meth:`KinematicParams.sideslip`), so that following it keeps the centre on the path.
-        """
-        opts, n = self.options, self.model.n_mbc
-        s0 = self._tracker.errors(np.column_stack([q.reshape(n, 3), np.zeros((n, 3))])
-                                  .ravel()).s
-        if self._stop_at is None:
-            self._stop_at = self.path.length - (s0[0] - s0)
-        steps = np.arange(opts.horizon + 1)[:, None] * opts.period * opts.speed
-        s = np.maximum(np.minimum(s0[None, :] + steps, self._stop_at[None, :]), s0[None, :])
-        x, y, psi, kappa = self.path.point(s)
-        theta = q.reshape(n, 3)[:, 2]
-        psi = psi + 2.0 * np.pi * np.round((theta - psi[0]) / (2.0 * np.pi))
-        speed = np.diff(s, axis=0) / opts.period
-        u_ff = self.kinematics.track_speeds(speed, kappa[:-1])
-        heading = psi - self.kinematics.sideslip(kappa)
-        return np.stack([x, y, heading], axis=-1), np.clip(u_ff, -opts.track_speed_max,
-                                                            opts.track_speed_max)
+        """Progress at which each MBC stops (N,) [m] (the path reference's is set by the
+        first step by default)."""
+        return self.reference.stop_progress
 
     # ------------------------------------------------------------------ one period
     def _prepare(self, x: np.ndarray):
         """Reference, warm starts and separating lines of this period."""
         opts = self.options
         q = x[: 6 * self.model.n_mbc].reshape(self.model.n_mbc, 6)[:, :3].ravel()
-        ref, u_ff = self._reference(q)
+        ref = self.reference(q)
+        u_ff = ref.tracks
         guess_q = np.empty((opts.horizon + 1, q.size))
         starts = []
         for agent in self._agents:
@@ -265,8 +249,10 @@ class NMPC:
         free = list(layout.free)
         states, guess_u, extra = start
         p = layout.parameters.pack(q0=states[0], poses=guess_q,
-                                   u_prev=self._u_applied[cols_u], ref=ref[:, free],
-                                   u_ff=u_ff[:, cols_u], planes=planes[:, list(layout.bodies)])
+                                   u_prev=self._u_applied[cols_u], ref=ref.poses[:, free],
+                                   u_ff=u_ff[:, cols_u],
+                                   dolly_ref=ref.dollies[:, list(layout.links)],
+                                   planes=planes[:, list(layout.bodies)])
         start = agent.warm_start(states, guess_u, extra, self._u_applied[cols_u])
         x0, lam_x0, lam_g0 = start["x0"], start["lam_x0"], start["lam_g0"]
         # the first plan (no warm start yet) may take more than one solve's iterations (a

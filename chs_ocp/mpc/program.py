@@ -22,13 +22,14 @@ Cost (a sum over the nodes ``k = 1..K``, the last weighted ``terminal`` times mo
 
     lateral e_y² + heading e_psi² + progress e_s²          per free MBC, about its reference
   + track |u_k - u_ff,k|² + rate |u_k - v_k|²                per free MBC (v_k = u_k-1)
-  + dolly (e_D - e_mid)²                                    per dolly touching a free MBC
+  + dolly (e_D - e_D,ref)²                                  per dolly touching a free MBC
   + slack_linear σ + slack_quadratic σ²                     every slack
 
 ``e_s, e_y`` are the along- and cross-track components of the MBC centre's offset from its
-reference point and ``e_psi`` the heading error there (the reference point, tangent and
-feed-forward track speeds ``u_ff`` are parameters, computed from the mine path by the
-controller).
+reference point and ``e_psi`` the heading error there (the reference point, tangent,
+feed-forward track speeds ``u_ff`` and dolly positions ``e_D,ref`` are parameters, laid out
+by the controller's reference, :mod:`chs_ocp.mpc.reference`: the mine path with the dollies at
+mid-travel, or a planned maneuver).
 
 Constraints: the shooting gaps; the initial node state and applied input; ``|u| <= V_max``
 (bounds); ``|u_k - v_k| <= a_max T_s``; the prediction's node rows (dynamic: slips within
@@ -79,7 +80,7 @@ class MPCWeights:
     track, rate : float
         Track-speed deviation from the feed-forward and its change per period [s²/m²].
     dolly : float
-        Dolly offset from mid-travel [1/m²].
+        Dolly offset from its reference (mid-travel, or the plan's) [1/m²].
     terminal : float
         Factor on the path terms of the last node [-].
     slack_linear, slack_quadratic : float
@@ -96,7 +97,7 @@ class MPCWeights:
                                        "feed-forward", default=0.5, ge=0.0, le=_WEIGHT_MAX)
     rate: float = quantity("s^2/m^2", "weight of the track speeds' change per period",
                            default=20.0, ge=0.0, le=_WEIGHT_MAX)
-    dolly: float = quantity("1/m^2", "weight of the dolly offset from mid-travel", default=1.0,
+    dolly: float = quantity("1/m^2", "weight of the dolly offset from its reference", default=1.0,
                             ge=0.0, le=_WEIGHT_MAX)
     terminal: float = quantity("-", "factor on the path terms of the last node", default=5.0,
                                ge=0.0, le=1e4, usual=(1.0, 100.0))
@@ -156,8 +157,8 @@ class NlpLayout(NamedTuple):
         ubx, lbg, ubg, lam_x0, lam_g0) -> dict`` of flat arrays, and ``stats()``.
     variables, parameters : Packer
         Blocks ``q`` (K+1, 3F), ``u`` (K, 2F), ``slack`` (K, S) (nodes 1..K) and ``poses``
-        (K+1, 3N), ``u_prev`` (2F), ``ref`` (K+1, F, 3), ``u_ff`` (K, 2F), ``planes``
-        (K+1, B, M, 3).
+        (K+1, 3N), ``u_prev`` (2F), ``ref`` (K+1, F, 3), ``u_ff`` (K, 2F), ``dolly_ref``
+        (K+1, L), ``planes`` (K+1, B, M, 3).
     lbx, ubx, lbg, ubg : numpy.ndarray
         Bounds.
     free : tuple of int
@@ -252,7 +253,6 @@ def build_nlp(
     n_slack = 2 * len(links) + len(bodies) + n_node
     geometry = geometry_function(model)
     dolly = params.dolly
-    mid = 0.5 * (dolly.travel_min + dolly.travel_max)
     n_q, n_c = prediction.n_state, prediction.n_extra
 
     # v_k as states, so that no row couples two stages: fatrop's layout, and the dynamic
@@ -264,6 +264,7 @@ def build_nlp(
                         ("slack", (k_hor, n_slack))])  # slack row k - 1: node k
     parameters = Packer([("q0", (n_q,)), ("poses", (k_hor + 1, 3 * n)), ("u_prev", (2 * nf,)),
                          ("ref", (k_hor + 1, nf, 3)), ("u_ff", (k_hor, 2 * nf)),
+                         ("dolly_ref", (k_hor + 1, len(links))),
                          ("planes", (k_hor + 1, len(bodies), n_planes, 3))])
     q = [ca.SX.sym(f"q_{k}", n_q) for k in range(k_hor + 1)]
     u = [ca.SX.sym(f"u_{k}", 2 * nf) for k in range(k_hor)]
@@ -327,8 +328,9 @@ def build_nlp(
             cost += factor * (weights.lateral * across**2 + weights.heading * (theta - psi)**2
                               + weights.progress * along**2)
         e_d, corners = geometry(full)
+        dolly_ref = block("dolly_ref", k)
         for r, j in enumerate(links):
-            cost += weights.dolly * (e_d[j] - mid) ** 2
+            cost += weights.dolly * (e_d[j] - dolly_ref[r]) ** 2
             rows.add(e_d[j] + slack[k][2 * r], dolly.travel_min + dolly_margin, ca.inf,
                      "dolly", k)
             rows.add(e_d[j] - slack[k][2 * r + 1], -ca.inf, dolly.travel_max - dolly_margin,

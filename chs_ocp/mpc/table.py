@@ -6,6 +6,9 @@ Schema (SI units; every key optional except ``t_final``; the defaults are shown)
     t_final = 150.0             # required: duration of the run [s]
     initial_offset = 0.0        # lateral offset of every MBC at the start [m], left positive
     initial_heading_deg = 0.0   # heading error of every MBC at the start [deg]
+    plan = "plans/turn"         # track a planned maneuver (a saved OCP result, relative to
+                                # the scenario file) instead of the path (default: none)
+    plan_rate = 1.0             # plan time per second of the run (0, 1]
     period = 0.2                # ... and every other field of chs_ocp.mpc.options.MPCOptions
 
     [mpc.weights]               # chs_ocp.mpc.program.MPCWeights (every field optional)
@@ -27,7 +30,7 @@ from typing import Self
 
 from pydantic import model_validator
 
-from chs_ocp.config.declare import RuleError, declared, fields_of, quantity, table
+from chs_ocp.config.declare import RuleError, declared, fields_of, option, quantity, table
 from chs_ocp.mpc.closedloop import NoiseSpec
 from chs_ocp.mpc.options import MPCOptions
 
@@ -51,6 +54,14 @@ class MpcTable(MPCOptions):
         Lateral offset of every MBC from the path at the start [m], left positive.
     initial_heading_deg : float
         Heading error of every MBC at the start [deg].
+    plan : str or None
+        Directory of a saved maneuver (``result.npz`` and ``summary.json`` of a turn OCP on
+        the scenario's model, e.g. the ``maneuver/`` of ``chs-ocp feasibility``), relative to
+        the scenario file: every MBC tracks its planned poses and dolly positions
+        (:class:`chs_ocp.mpc.reference.PlanReference`); None: the path.
+    plan_rate : float
+        Plan time per second of the run: below 1 the plan is run slower, which leaves track
+        speed for the feedback (:class:`chs_ocp.mpc.reference.PlanReference`) [-].
     noise : NoiseSpec
         Measurement noise.
     """
@@ -62,6 +73,11 @@ class MpcTable(MPCOptions):
                                      usual=(-1.0, 1.0))
     initial_heading_deg: float = quantity("deg", "heading error of every MBC at the start",
                                           default=0.0, ge=-90.0, le=90.0, usual=(-20.0, 20.0))
+    plan: str | None = option("saved maneuver to track, relative to the scenario file "
+                              "(default: none, the path)", default=None)
+    plan_rate: float = quantity("-", "plan time per second of the run (below 1: the plan "
+                                     "run slower, track speed left for the feedback)",
+                                default=1.0, gt=0.0, le=1.0, usual=(0.5, 1.0))
     noise: NoiseSpec = table("measurement noise (standard deviations), seeded",
                              default_factory=NoiseSpec)
 

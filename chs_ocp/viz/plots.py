@@ -117,6 +117,12 @@ _FIGURES: dict[str, tuple[int, str, tuple[_Panel, ...]]] = {
         _Panel("lateral offset $e_y$ [m]", (_Curve("ey_{i}", "MBC {i}"),)),
         _Panel("heading error [deg]", (_Curve("epsi_{i}", "MBC {i}"),), scale=_DEG),
     )),
+    "plan_tracking.png": (0, "Tracking the planned maneuver", (
+        _Panel("distance from the planned position [m]",
+               (_Curve("plan_error_{i}", "MBC {i}"),)),
+        _Panel("plan phase [s]", (_Curve("plan_phase_s", "plan time tracked"),),
+               over="first"),
+    )),
     "clearances.png": (0, "Clearance to the pillars (exact; negative: touching)", (
         _Panel("MBC footprint [m]", (_Curve("clearance_mbc_{i}", "MBC {i}"),),
                limits=lambda params: ((0.0, "contact"),)),

@@ -117,7 +117,8 @@ def path_figure(result: Result, model: Model, background: Background | None = No
     Parameters
     ----------
     result : Result
-        States ``X_i, Y_i, theta_i`` and outputs ``e_D_k`` (k = 2..n_pig + 1).
+        States ``X_i, Y_i, theta_i`` and outputs ``e_D_k`` (k = 2..n_pig + 1); with outputs
+        ``plan_x_i, plan_y_i`` (an NMPC that tracked a plan) the planned centres, dotted.
     model : Model
         Geometry and, with ``tail``, the rail pose ``model.options.tail_rail``.
     background : list of polygons or callable, optional
@@ -146,6 +147,9 @@ def path_figure(result: Result, model: Model, background: Background | None = No
     for i in range(1, n + 1):
         ax.plot(pose[:, i - 1, 0], pose[:, i - 1, 1], color=mbc_colour(i), zorder=6,
                 label=f"MBC {i} centre")
+        if f"plan_x_{i}" in result.outputs:  # a run that tracked a planned maneuver
+            ax.plot(result.outputs[f"plan_x_{i}"], result.outputs[f"plan_y_{i}"], ":",
+                    color="black", lw=1.0, zorder=6, label="planned" if i == 1 else None)
     if params.n_pig:
         ax.add_patch(Polygon(np.zeros((4, 2)), label="pig", **shape_styles(params)[4 * n]))
     if params.tail:
