@@ -1,7 +1,7 @@
 """Solve time and iterations of the trajectory-optimization problems (issue 4 item 5).
 
 The minimum-time problem scenarios of ``problems/`` (``straight_run``, ``mbc_turn_min_time``,
-``crosscut_turn_min_time``) are solved with the scenario's direct collocation (on the
+``crosscut_turn_min_time_10m``) are solved with the scenario's direct collocation (on the
 scenario's optimizer model, ``[ocp] optimizer_overrides``) and, for the one-MBC problems, with
 multiple shooting (RK4; warm-started from the collocation solution, which it needs on this
 stiff model), by IPOPT and by fatrop. A solver that cannot take the problem is a row with its
@@ -19,10 +19,10 @@ import common
 
 from chs_ocp.ocp.problem import Guess, SolverOptions, solve
 from chs_ocp.ocp.transcription import MultipleShooting
-from chs_ocp.runs.ocp import build_problem, ocp_spec, optimizer_model
+from chs_ocp.runs.ocp_problem import build_problem, ocp_spec, optimizer_model
 from chs_ocp.runs.scenario import load_scenario
 
-PROBLEMS = ("straight_run", "mbc_turn_min_time", "crosscut_turn_min_time")
+PROBLEMS = ("straight_run", "mbc_turn_min_time", "crosscut_turn_min_time_10m")
 SHOOTING = ("straight_run", "mbc_turn_min_time")
 """Problems also solved by multiple shooting (RK4, warm-started from the collocation solution).
 """
@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
              "stage-wise variable layout that `chs_ocp.ocp.problem` does not build yet, so it has "
              "no "
              "ratio to IPOPT here.",
-             "crosscut_turn_min_time: 3-MBC train, 10 m openings, collocation of the chain's "
+             "crosscut_turn_min_time_10m: 3-MBC train, 10 m openings, collocation of the chain's "
              "free-body equations (DAE form) of the model file's model, the dollies' Coulomb "
              "law as complementarity constraints; "
              "target <= 30 s with IPOPT on 2 cores (solve: IPOPT alone; the warm start and the "

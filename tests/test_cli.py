@@ -224,6 +224,6 @@ def test_script_t_final_of_an_optimization_is_bad_input(capsys):
     """--t-final has no meaning for an OCP scenario: one line, exit 2, nothing run."""
     from chs_ocp.cli import main_for_scenario
 
-    code = main_for_scenario(PROBLEMS / "crosscut_turn_min_time.toml", ["--t-final", "1"])
+    code = main_for_scenario(PROBLEMS / "crosscut_turn_min_time_10m.toml", ["--t-final", "1"])
     err = capsys.readouterr().err
     assert code == EXIT_BAD_INPUT and "--t-final" in err and err.count("\n") == 1

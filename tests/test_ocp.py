@@ -298,10 +298,10 @@ def test_optimizer_overrides_accept_nested_tables():
     ``[model_overrides]``): both give the optimizer the same model, not the scenario's."""
     from pathlib import Path
 
-    from chs_ocp.runs.ocp import ocp_spec, optimizer_model
+    from chs_ocp.runs.ocp_problem import ocp_spec, optimizer_model
     from chs_ocp.runs.scenario import load_scenario
 
-    path = Path(__file__).resolve().parents[1] / "problems" / "crosscut_turn_min_time.toml"
+    path = Path(__file__).resolve().parents[1] / "problems" / "crosscut_turn_min_time_10m.toml"
     dotted = {"formulation.rail_stiffness": 2e4, "smoothing.force": 50.0}
     quoted = load_scenario(path, {"ocp.optimizer_overrides": dotted})
     tables: dict = {}

@@ -44,6 +44,7 @@ BAD_VALUES = {
     "degree": "-1",
     "substeps": "0",
     "max_iter": "10.5",
+    "continuation_steps": "0",
     # positive numbers: negative, zero, infinite, not a number, a string
     "track_speed_max": "-1.0",
     "track_accel_max": "0",
@@ -56,6 +57,7 @@ BAD_VALUES = {
     "complementarity": "0",
     "lookahead": "0.0",
     "s_exit": "-5.0",
+    "continuation_from_width": "-10.0",
     # may be zero, not negative
     "margin": "-0.1",
     "dolly_margin": "-0.3",
@@ -184,7 +186,7 @@ def test_unusable_warm_start_is_reported_and_recorded(tmp_path, capsys):
     start is then given one IPOPT iteration on 2 intervals (cheap; it fails, exit 1).
     """
     out = tmp_path / "cold"
-    code, err = run_optimize(capsys, PROBLEMS / "crosscut_turn_min_time.toml", out,
+    code, err = run_optimize(capsys, PROBLEMS / "crosscut_turn_min_time_10m.toml", out,
                              "ocp.warm_start=pursuit", "ocp.speed=0.95", "ocp.intervals=2",
                              "ocp.max_iter=1", quiet=False)
     assert "ocp: the pursuit warm start is not usable" in err

@@ -16,7 +16,7 @@ from chs_ocp.mine.path import Path, Straight, place_train
 from chs_ocp.ocp.problem import OCP, Guess, SolverOptions, TrackLimits, solve
 from chs_ocp.ocp.problems import tracking_problem
 from chs_ocp.ocp.transcription import DirectCollocation
-from chs_ocp.runs.ocp import ocp_spec
+from chs_ocp.runs.ocp_problem import ocp_spec
 from chs_ocp.runs.scenario import load_scenario
 
 MBC = chs.load_model("models/mbc_coal_dust.toml")

@@ -9,8 +9,9 @@ import pytest
 
 from chs_ocp.mine.clearance import exact_clearances
 from chs_ocp.mine.layout import layout_from_dict
+from chs_ocp.runs.ocp import run_ocp
 from chs_ocp.runs.plan import continuation_layouts, plan_by_continuation
-from chs_ocp.runs.scenario import load_scenario
+from chs_ocp.runs.scenario import ScenarioError, load_scenario
 
 
 def _narrower(layout, width: float, cut: float = 0.0):
@@ -21,7 +22,7 @@ def _narrower(layout, width: float, cut: float = 0.0):
 
 
 def test_continuation_layouts_step_to_the_target():
-    start = load_scenario("problems/crosscut_turn_min_time.toml").mine
+    start = load_scenario("problems/crosscut_turn_min_time_10m.toml").mine
     target = _narrower(start, 6.096, cut=1.0)
     layouts = continuation_layouts(start, target, 3)
     np.testing.assert_allclose([m.entry_width for m in layouts], [8.699, 7.397, 6.096],
@@ -69,8 +70,36 @@ def test_two_mbc_turn_planned_into_20_ft_openings():
     """Two MBCs and one pig: planned from 10 m to 20 ft openings with 1.5 m chamfers (without
     them the link cannot keep more than 0.012 m), as the shipped 3-MBC plan: re-simulated
     clear."""
-    scenario = load_scenario("problems/crosscut_turn_min_time.toml", {"model.n_mbc": 2})
+    scenario = load_scenario("problems/crosscut_turn_min_time_10m.toml", {"model.n_mbc": 2})
     plan = plan_by_continuation(scenario, _narrower(scenario.mine, 6.096, cut=1.5), steps=3,
                                 ocp={"intervals": 80, "margin": 0.15})
     assert plan.accepted, plan.message
     assert plan.steps[-1].check["min_clearance_m"] >= 0.0
+
+
+def test_ocp_run_by_continuation_records_its_steps(tmp_path):
+    """``[ocp] warm_start = "continuation"``: the 1-MBC turn of a 5 m panel, solved from 6 m
+    openings in two steps; the run's result is the last step's optimum (the same time as the
+    planner's, which it is), its re-simulation clear of the 5 m panel's pillars, and every
+    step recorded."""
+    sets = {"mine.entry_width": 5.0, "mine.crosscut_width": 5.0,
+            "ocp.warm_start": "continuation", "ocp.continuation_from_width": 6.0,
+            "ocp.continuation_steps": 2}
+    scenario = load_scenario("problems/mbc_turn_min_time.toml", sets)
+    result = run_ocp(scenario, tmp_path)
+    assert result.success, result.message
+    steps = result.metadata["continuation"]
+    assert [round(s["entry_width_m"], 3) for s in steps] == [6.0, 5.5, 5.0]
+    assert all(s["accepted"] for s in steps)
+    assert result.metadata["warm_start_used"] == "continuation"
+    assert result.metrics["final_time_s"] == pytest.approx(steps[-1]["final_time_s"])
+    assert result.metrics["resimulation"]["min_clearance_m"] >= 0.0
+    own = exact_clearances(scenario.load_model(), scenario.mine, result.x)
+    assert own["min_clearance"].min() >= 0.0
+
+
+def test_continuation_needs_a_turn():
+    """A continuation steps the openings of a turn: on another problem it is bad input naming
+    the key."""
+    with pytest.raises(ScenarioError, match=r"ocp\.warm_start.*problem = 'turn'"):
+        load_scenario("problems/straight_run.toml", {"ocp.warm_start": "continuation"})

@@ -8,7 +8,7 @@ along the path, fewer OCP intervals, no JIT compilation, ``lqr_design.py --quick
 
 Cost (seconds on the shared 2-core VM, lightly loaded; the animation of up to 120 frames at
 0.1-0.3 s each is a large part): mbc_turn 17, open_loop_turn 18, crosscut_turn 27,
-mbc_turn_min_time 13, path_tracking 32, crosscut_turn_min_time 77, lqr_design 24 (210 in all).
+mbc_turn_min_time 13, path_tracking 32, crosscut_turn_min_time_10m 77, lqr_design 24 (210 in all).
 """
 
 from __future__ import annotations
@@ -249,14 +249,14 @@ def test_crosscut_turn_min_time_near_the_documented_optimum(tmp_path):
       straight (0.5 m, 5 deg, :func:`exit_tolerances`), the re-simulation on the model file's
       model is clear (measured 0.12 m).
     """
-    run_script("crosscut_turn_min_time", tmp_path, "--set", "ocp.intervals=20", "--quiet",
+    run_script("crosscut_turn_min_time_10m", tmp_path, "--set", "ocp.intervals=20", "--quiet",
                timeout=580.0)
     assert_files(tmp_path, *SIMULATION_FILES, *TRAIN_FILES, *OCP_MINE_FILES)
     res = load_result(tmp_path)
     m = res.metrics
     assert m["final_time_s"] == pytest.approx(55.47, rel=0.02)
     chain = load_model(MODELS / "chs_3mbc.toml")
-    scenario = load_scenario(PROBLEMS / "crosscut_turn_min_time.toml")
+    scenario = load_scenario(PROBLEMS / "crosscut_turn_min_time_10m.toml")
     nodes = exact_clearances(chain, scenario.mine, res.x[1:])  # the start is given, not bound
     lowest = [float(np.min(nodes[name])) for name in clearance_names(chain)]
     assert min(lowest) >= 0.2 - 1e-3 and min(lowest) == pytest.approx(0.2, abs=1e-3)

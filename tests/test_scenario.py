@@ -51,7 +51,7 @@ def test_shipped_scenarios_load_and_fit_their_models(path):
         assert scenario.linearize is not None and scenario.linearize.speed > 0
         return
     if scenario.run is RunKind.OCP:
-        from chs_ocp.runs.ocp import ocp_spec
+        from chs_ocp.runs.ocp_problem import ocp_spec
 
         assert ocp_spec(scenario).problem in ("turn", "straight_run", "tracking")
         return
@@ -372,7 +372,7 @@ def test_effective_inputs_do_not_repeat_the_model_warnings(tmp_path):
 
 def test_nmpc_warm_start_period_is_at_least_the_declared_minimum():
     from chs_ocp.mpc.options import MPCOptions
-    from chs_ocp.runs.ocp import warm_start_period
+    from chs_ocp.runs.ocp_problem import warm_start_period
 
     fine = warm_start_period(0.003)  # e.g. a 30 s horizon on 10000 intervals
     assert fine == 0.01

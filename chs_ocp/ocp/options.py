@@ -19,7 +19,11 @@ Schema of ``[ocp]`` (SI units; every key optional unless marked; the defaults ar
                                 # chs_ocp.ocp.solver.SolverOptions)
     warm_start = "pursuit"      # turn, tracking: or "nmpc" (the closed-loop NMPC at `speed`,
                                 # chs_ocp.mpc.controller: keeps the dollies and bodies within
-                                # limits)
+                                # limits); turn: or "continuation" (solved first in openings
+                                # of continuation_from_width, then in layouts stepping to the
+                                # scenario's, each from the last: chs_ocp.runs.plan)
+    continuation_from_width = 10.0  # [m]
+    continuation_steps = 3
     max_iter = 1000
     tol = 1e-6                  # IPOPT's convergence tolerance (its scaled NLP error)
     track_speed_max = 1.0       # [m/s]
@@ -91,8 +95,16 @@ class OcpOptions:
         NLP solver.
     hessian : {"exact", "limited-memory"}
         IPOPT's Hessian.
-    warm_start : {"pursuit", "nmpc"}
-        Warm start of the turn and tracking problems.
+    warm_start : {"pursuit", "nmpc", "continuation"}
+        Warm start of the turn and tracking problems; ``"continuation"`` (turn only): the
+        turn solved in openings of ``continuation_from_width`` without corner cuts (NMPC warm
+        start), then in ``continuation_steps`` layouts stepping to the scenario's, each
+        warm-started from the last and accepted by its re-simulation
+        (:func:`chs_ocp.runs.plan.plan_by_continuation`).
+    continuation_from_width : float
+        Openings where the continuation starts [m].
+    continuation_steps : int
+        Layouts after the first, the last the scenario's.
     max_iter : int
         Iteration limit.
     tol : float
@@ -145,9 +157,14 @@ class OcpOptions:
     solver: Literal["ipopt", "fatrop"] = choice("NLP solver", default="ipopt")
     hessian: Literal["exact", "limited-memory"] = choice(
         "IPOPT's Hessian: exact, or limited-memory (L-BFGS)", default="exact")
-    warm_start: Literal["pursuit", "nmpc"] = choice(
-        "turn, tracking: warm start by pure pursuit or by the closed-loop NMPC",
-        default="pursuit")
+    warm_start: Literal["pursuit", "nmpc", "continuation"] = choice(
+        "turn, tracking: warm start by pure pursuit or by the closed-loop NMPC; turn: or by "
+        "continuation from wide openings", default="pursuit")
+    continuation_from_width: float = quantity(
+        "m", "continuation: the openings it starts in (no corner cuts)", default=10.0,
+        gt=0.0, le=100.0, usual=(4.0, 30.0))
+    continuation_steps: int = integer("continuation: layouts after the first, the last the "
+                                      "scenario's", default=3, ge=1, le=50)
     max_iter: int = integer("iteration limit of the solver", default=1000, ge=1, le=100_000)
     tol: float = quantity("-", "convergence tolerance of the solver (IPOPT: scaled NLP error)",
                           default=1e-6, gt=0.0, le=1.0, usual=(1e-10, 1e-2))
@@ -186,6 +203,13 @@ class OcpOptions:
             raise RuleError(("dolly_friction", "implicit"),
                             "dolly_friction = 'complementarity' needs transcription = "
                             "'collocation' with implicit = true (the DAE form)")
+        return self
+
+    @model_validator(mode="after")
+    def _continuation(self) -> Self:
+        if self.warm_start == "continuation" and self.problem != "turn":
+            raise RuleError(("warm_start", "problem"), "warm_start = 'continuation' steps the "
+                            "openings of a turn: it needs problem = 'turn'")
         return self
 
     @model_validator(mode="after")

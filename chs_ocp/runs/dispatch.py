@@ -25,7 +25,8 @@ from chs_ocp.runs.feasibility import run_feasibility
 from chs_ocp.runs.inputs import MODEL_FILE, SCENARIO_FILE, write_inputs
 from chs_ocp.runs.linearize import run_linearization
 from chs_ocp.runs.mpc import mpc_spec, run_mpc
-from chs_ocp.runs.ocp import ocp_spec, run_ocp
+from chs_ocp.runs.ocp import run_ocp
+from chs_ocp.runs.ocp_problem import ocp_spec
 from chs_ocp.runs.scenario import RunKind, Scenario
 from chs_ocp.runs.simulate import run_simulation
 from chs_ocp.sim.results import Result, atomic_write_bytes

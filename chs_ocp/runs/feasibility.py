@@ -30,7 +30,7 @@ from chs_ocp.mine.layout import COUNT_KEYS, MineLayout
 from chs_ocp.mine.pose_search import Link
 from chs_ocp.physics.model import Model
 from chs_ocp.runs.common import background, mine_metadata, model_options, write_outputs
-from chs_ocp.runs.plan import in_layout, plan_by_continuation
+from chs_ocp.runs.plan import continuation_start, in_layout, plan_by_continuation
 from chs_ocp.runs.scenario import Scenario
 from chs_ocp.sim.results import Result, atomic_write_bytes
 from chs_ocp.viz.feasibility import feasibility_figure
@@ -56,15 +56,10 @@ def _plan(scenario: Scenario, model: Model, out: Path,
             raise scenario.error(f"path.{key}", f"the planned path must make the "
                                  f"[feasibility] turn: path.{key} = {table[key]!r}, "
                                  f"feasibility.{key} = {getattr(options, key)!r}")
-    easy = dataclasses.replace(layout, entry_width=options.plan_from_width,
-                               crosscut_width=options.plan_from_width, corner_cuts=())
+    easy = continuation_start(layout, options.plan_from_width)
     plan = plan_by_continuation(in_layout(scenario, easy), layout, steps=options.plan_steps,
                                 progress=progress)
-    steps = [{"entry_width_m": s.layout.entry_width,
-              "corner_cuts_m": [c.size for c in s.layout.corner_cuts],
-              "final_time_s": s.result.metrics["final_time_s"],
-              "resimulated_clearance_m": s.check["min_clearance_m"],
-              "accepted": s.accepted} for s in plan.steps]
+    steps = plan.summary()
     if not plan.accepted:
         return f"no maneuver found: {plan.message} (steps: {steps})"
     last = plan.steps[-1]

@@ -24,13 +24,19 @@ import numpy as np
 from chs_ocp.mine.layout import MineLayout
 from chs_ocp.ocp.problem import Guess, SolverOptions, replay, solve
 from chs_ocp.runs.common import simulation_metrics
-from chs_ocp.runs.ocp import build_problem, ocp_spec, optimizer_model
+from chs_ocp.runs.ocp_problem import build_problem, ocp_spec, optimizer_model
 from chs_ocp.runs.scenario import Scenario
 from chs_ocp.runs.scenario_tables import CrosscutPathTable, build_path
 from chs_ocp.sim.results import Result
 
-__all__ = ["ManeuverPlan", "PlanStep", "continuation_layouts", "in_layout",
-           "plan_by_continuation"]
+__all__ = ["ManeuverPlan", "PlanStep", "continuation_layouts", "continuation_start",
+           "in_layout", "plan_by_continuation"]
+
+
+def continuation_start(target: MineLayout, width: float) -> MineLayout:
+    """The layout a continuation to ``target`` starts in: its openings ``width`` [m] wide,
+    without corner cuts."""
+    return dataclasses.replace(target, entry_width=width, crosscut_width=width, corner_cuts=())
 
 
 def continuation_layouts(start: MineLayout, target: MineLayout, steps: int) -> list[MineLayout]:
@@ -98,6 +104,15 @@ class ManeuverPlan:
     steps: list[PlanStep]
     accepted: bool
     message: str
+
+    def summary(self) -> list[dict[str, Any]]:
+        """Every step: openings and corner cuts [m], optimal time [s], re-simulated clearance
+        [m] and whether it was accepted."""
+        return [{"entry_width_m": s.layout.entry_width,
+                 "corner_cuts_m": [c.size for c in s.layout.corner_cuts],
+                 "final_time_s": s.result.metrics["final_time_s"],
+                 "resimulated_clearance_m": s.check["min_clearance_m"],
+                 "accepted": s.accepted} for s in self.steps]
 
     @property
     def maneuver(self) -> Result | None:
