@@ -13,6 +13,8 @@ The public API (DESIGN.md)::
     sys = chs.linearize(model, x, u)             # control.StateSpace with labels
     ctl = chs.NMPC(model, path, layout, chs.MPCOptions(period=0.2, horizon=20))
     res = chs.run_nmpc(plant, ctl, x0, t_final=150.0, layout=layout)   # closed loop
+    ref = chs.PlanReference(model, chs.planned_motion(sim, model), path, 0.2, 20, 1.0)
+    ctl = chs.NMPC(model, path, layout, options, reference=ref)        # track a planned motion
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -31,6 +33,7 @@ from chs_ocp.mpc.controller import NMPC
 from chs_ocp.mpc.kinematic_model import KinematicParams, identify_kinematics
 from chs_ocp.mpc.options import MPCOptions
 from chs_ocp.mpc.program import MPCWeights
+from chs_ocp.mpc.reference import PathReference, PlannedMotion, PlanReference, planned_motion
 from chs_ocp.ocp.problem import OCP, Constraint, Guess, Objective, SolverOptions, TrackLimits
 from chs_ocp.ocp.problem import solve as solve_ocp
 from chs_ocp.physics.model import Model, ModelOptions, load_model
@@ -67,6 +70,9 @@ __all__ = [
     "NoiseSpec",
     "Objective",
     "Path",
+    "PathReference",
+    "PlanReference",
+    "PlannedMotion",
     "Result",
     "Scenario",
     "ScenarioError",
@@ -90,6 +96,7 @@ __all__ = [
     "path_entry_to_crosscut",
     "path_error_model",
     "place_train",
+    "planned_motion",
     "plot_result",
     "run_nmpc",
     "run_simulation",

@@ -75,3 +75,19 @@ def test_every_mbc_tracks_its_planned_motion(job):
     assert error[moving].max() < 0.15
     assert max(m["max_lateral_offset_m"]) > 1.0  # from the centreline: the plan leaves it
     assert m["plan_delay_s"] is not None and abs(m["plan_delay_s"]) < 2.0
+
+
+def test_a_floor_that_cannot_hold_the_plan_is_reported(tmp_path):
+    """On a floor with a 21 deg friction angle (30 deg in the model file: 33 % less thrust)
+    the tracks cannot hold the planned turn: MBC 3 falls behind its plan, the NMPC stops the
+    plan once an MBC is 0.5 m off it (and holds the train where the plan stopped), and the
+    summary says so, with the traction limit the plant's tracks were at. (The train still
+    touches the pillar, by 5 cm: README.)"""
+    job = run_job(MAIN_JOB, {**SETS, "model.terrain.friction_angle_deg": 21.0}, tmp_path)
+    m, message = job.summary["metrics"], job.summary["message"]
+    assert job.summary["success"] is False and not m["route_completed"]
+    assert m["halted"] is not None and "from its planned position" in m["halted"]
+    assert "the NMPC held the train" in message and "traction" in message
+    assert m["time_at_traction_limit_s"] > 10.0
+    phase = job.result.outputs["plan_phase_s"]
+    assert phase[-1] == phase[-20] < phase.max() + 1e-9  # the plan held where it stopped

@@ -130,6 +130,30 @@ def test_phase_is_the_nearest_plan_time_and_never_runs_back(turn):
                                atol=1e-3)
 
 
+def test_a_train_far_from_its_plan_is_held(turn):
+    """``deviation_max``: on the plan no reason to stop; MBC 2 moved 0.6 m off it (limit
+    0.5 m) is named with its distance. Held, the phase stays where it was and the horizon is
+    the planned poses there, the tracks at rest; the path reference never stops the train."""
+    model, path, motion = turn
+    ref = PlanReference(model, motion, path, 0.2, 20, 1.0, window=8.0, deviation_max=0.5)
+    on_plan = motion.at(np.array([6.0]))[0][0]
+    ref(on_plan.ravel())
+    assert ref.halt(on_plan.ravel()) == ""
+    off = on_plan.copy()
+    off[1, 1] += 0.6
+    reason = ref.halt(off.ravel())
+    assert "MBC 2 is 0.60 m from its planned position" in reason
+    ref.hold()
+    held = ref(motion.at(np.array([9.0]))[0][0].ravel())
+    assert ref.phases == [pytest.approx(6.0), pytest.approx(6.0)]
+    np.testing.assert_allclose(held.poses, np.repeat(motion.at(np.array([6.0]))[0], 21,
+                                                     axis=0), atol=1e-12)
+    np.testing.assert_allclose(held.tracks, 0.0)
+    unlimited = PlanReference(model, motion, path, 0.2, 20, 1.0)
+    unlimited(on_plan.ravel())
+    assert unlimited.halt(off.ravel()) == ""
+
+
 def test_nmpc_tracks_the_models_own_motion(turn):
     """The plan is the nominal model's open-loop response to a gentle differential of the
     track speeds (a left curve); the plant is the same model, without noise, and starts on

@@ -179,13 +179,14 @@ def run_nmpc(
         (:func:`chs_ocp.control.pathfollow.run_closed_loop`),
         ``clearance_mbc_i``, ``clearance_pig_i`` (with a layout), ``mpc_solve_time_s``,
         ``mpc_iterations``, ``mpc_max_slack_m``, ``mpc_fallback`` (0 none, 1 shifted plan,
-        2 stop), with a plan reference ``plan_phase_s``, ``plan_x_i``, ``plan_y_i`` (the
-        planned position at the phase) and ``plan_error_i`` (the centre's distance from it
-        [m]); metrics of
+        2 stop), with a plan reference ``plan_phase_s``,
+        ``plan_x_i``, ``plan_y_i`` (the planned position at the phase) and ``plan_error_i``
+        (the centre's distance from it [m]); metrics of
         :func:`chs_ocp.control.pathfollow.path_metrics` plus
         ``control_period_s``, ``solve_time_s`` (``median``, ``p95``, ``max``, ``mean``),
         ``iterations``, ``fallbacks``, ``fallback_kinds``, ``max_slack_m``, ``build_time_s``,
-        ``final_progress_m`` per MBC, ``route_completed``, ``limits``
+        ``final_progress_m`` per MBC, ``route_completed``, ``halted`` (why and when the
+        reference stopped the plan, or None), ``limits``
         (:func:`chs_ocp.mpc.limits.active_limits`) and ``time_at_<limit>_limit_s`` for each
         of them, with a plan reference ``plan_duration_s`` (with the lead-in, at the
         reference's rate), ``plan_lead_in_s``,
@@ -231,6 +232,7 @@ def run_nmpc(
         "control_period_s": period,
         "final_progress_m": final.tolist(),
         "route_completed": completed,
+        "halted": controller.halted,
         "success": bool(result.success and completed
                         and metrics.get("min_clearance_m", 0.0) >= 0.0
                         and (margin is None or margin >= 0.0)),
@@ -249,6 +251,8 @@ def run_nmpc(
 def _why(metrics: dict) -> str:
     """A short reason for an unsuccessful run that completed its time."""
     reasons = []
+    if metrics.get("halted"):
+        reasons.append(f"the NMPC held the train where the plan stopped {metrics['halted']}")
     if not metrics["route_completed"]:
         active = [f"{name.replace('_', ' ')} {entry['time_s']:.0f} s ({entry['signal']})"
                   for name, entry in metrics.get("limits", {}).items()

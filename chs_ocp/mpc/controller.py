@@ -113,6 +113,9 @@ class NMPC:
         One record per call of :meth:`step`.
     fallbacks : int
         Number of periods in which some agent used its fallback.
+    halted : str or None
+        Why and when the reference stopped the plan (``reference.halt``: a train too far
+        from it; the reference then holds the planned poses there, at rest), or None.
     build_time_s : float
         Time to build the programs (and compile them, or load them from the cache) [s].
 
@@ -213,6 +216,7 @@ class NMPC:
             agent.forget()
         self.log: list[StepRecord] = []
         self.fallbacks = 0
+        self.halted: str | None = None
 
     def __call__(self, t: float, x) -> np.ndarray:
         return self.step(t, x)
@@ -284,7 +288,8 @@ class NMPC:
         extra states after the 6N, which the controller does not use) at time ``t`` [s].
 
         Never raises: a failed solve, or an error anywhere in the period, is a fallback of
-        the agents concerned (recorded in :attr:`log`).
+        the agents concerned (recorded in :attr:`log`). Once the reference says the train
+        must stop (:attr:`halted`), it holds the train where the plan stopped.
         """
         opts = self.options
         step_start = time.perf_counter()
@@ -293,6 +298,11 @@ class NMPC:
             plant = x[: 6 * self.model.n_mbc]
             self._u_applied = np.clip(self.kinematics.tracks_for(plant[3::6], plant[5::6]),
                                       -opts.track_speed_max, opts.track_speed_max)
+        if self.halted is None:
+            reason = self.reference.halt(x[: 6 * self.model.n_mbc].reshape(-1, 6)[:, :3].ravel())
+            if reason:  # from now on the reference holds the train where the plan is
+                self.halted = f"at t = {t:.1f} s, {reason}"
+                self.reference.hold()
         try:
             prepared, failure = self._prepare(x), ""
         except Exception as exc:
@@ -340,9 +350,12 @@ class NMPC:
             agent.age += 1
             if agent.age < len(agent.plan_u):
                 return agent.plan_u[agent.age], "shifted_plan"
+        return self._towards_rest(self._u_applied[agent.cols_u]), "stop"
+
+    def _towards_rest(self, previous: np.ndarray) -> np.ndarray:
+        """Track speeds one period closer to rest at the acceleration limit."""
         rate = self.options.track_accel_max * self.options.period
-        previous = self._u_applied[agent.cols_u]
-        return previous - np.clip(previous, -rate, rate), "stop"
+        return previous - np.clip(previous, -rate, rate)
 
     # ------------------------------------------------------------------ reporting
     def statistics(self) -> dict:

@@ -15,7 +15,10 @@ periods and reference dolly positions at the nodes.
   back), so that a train held back by the floor resumes the plan where it is instead of
   chasing a reference that has run ahead. After the plan's end the reference holds its final
   poses with the tracks at rest. What narrow openings need: in a 20 ft intersection the MBCs
-  must leave the centreline by metres (:mod:`chs_ocp.runs.plan`).
+  must leave the centreline by metres (:mod:`chs_ocp.runs.plan`). A train that strays farther
+  than ``deviation_max`` from the plan, the motion checked clear of the pillars, is held where
+  the plan stopped
+  (:meth:`PlanReference.halt`, :meth:`PlanReference.hold`).
 
   A minimum-time plan runs its tracks at their limits, which leaves the feedback nothing to
   correct with; the reference can run the plan slower (``rate`` < 1: plan time advances
@@ -111,6 +114,11 @@ class PathReference:
         """Forget the progress (a new run)."""
         self._tracker = PathTracker(self.model, self.path)
         self.stop_progress = self._stop
+
+    def halt(self, q: np.ndarray) -> str:
+        """Why the train must stop now (the path reference never stops it): ``""``."""
+        del q
+        return ""
 
     def __call__(self, q: np.ndarray) -> Horizon:
         """The reference for the measured poses ``q`` (3N,).
@@ -277,6 +285,11 @@ class PlanReference:
         How far ahead of the last phase the next one is searched [s].
     rate : float
         Plan time per second of the run, in (0, 1] (module docstring) [-].
+    deviation_max : float or None
+        Farthest an MBC centre may be from its planned position at the phase [m]; farther,
+        :meth:`halt` gives the reason to stop the plan (the plan is the motion checked clear
+        of the pillars: far from it, nothing is known), and the controller then holds the
+        train there (:meth:`hold`). None: never.
 
     Attributes
     ----------
@@ -288,7 +301,7 @@ class PlanReference:
 
     def __init__(self, model: Model, motion: PlannedMotion, path: Path, period: float,
                  horizon: int, track_speed_max: float, window: float = 2.0,
-                 rate: float = 1.0) -> None:
+                 rate: float = 1.0, deviation_max: float | None = None) -> None:
         if not 0.0 < rate <= 1.0:
             raise ValueError(f"PlanReference rate = {rate}: must be in (0, 1]")
         if motion.poses.shape[1] != model.n_mbc or motion.dollies.shape[1] != model.params.n_pig:
@@ -298,6 +311,7 @@ class PlanReference:
         self.model, self.motion, self.path = model, motion, path
         self.period, self.horizon, self.window = period, int(horizon), window
         self.track_speed_max, self.rate = track_speed_max, rate
+        self.deviation_max = deviation_max
         final = np.column_stack([motion.poses[-1], np.zeros((model.n_mbc, 3))]).ravel()
         self.stop_progress = PathTracker(model, path).errors(final).s
         self.reset()
@@ -305,6 +319,7 @@ class PlanReference:
     def reset(self) -> None:
         """Start from the plan's beginning (a new run)."""
         self.phases: list[float] = []
+        self._held = False
 
     def phase(self, q: np.ndarray) -> float:
         """The plan time nearest the measured poses ``q`` (3N,), at or after the last phase
@@ -318,8 +333,33 @@ class PlanReference:
         distance = np.sum((poses[:, :, :2] - measured) ** 2, axis=(1, 2))
         return float(candidates[int(np.argmin(distance))])
 
+    def halt(self, q: np.ndarray) -> str:
+        """Why the train must stop now: an MBC centre of the measured poses ``q`` (3N,)
+        farther than ``deviation_max`` from its planned position at the last phase (``""``:
+        no reason)."""
+        if self.deviation_max is None or not self.phases:
+            return ""
+        planned, _, _ = self.motion.at(np.array(self.phases[-1:]))
+        off = np.hypot(*(q.reshape(self.model.n_mbc, 3)[:, :2] - planned[0, :, :2]).T)
+        worst = int(np.argmax(off))
+        if off[worst] <= self.deviation_max:
+            return ""
+        return (f"MBC {worst + 1} is {off[worst]:.2f} m from its planned position (more than "
+                f"plan_deviation_max = {self.deviation_max} m): the train cannot follow the "
+                f"plan")
+
+    def hold(self) -> None:
+        """Stop the plan where it is: from now on the phase stays and the reference is the
+        planned poses there, at rest."""
+        self._held = True
+
     def __call__(self, q: np.ndarray) -> Horizon:
         """The reference for the measured poses ``q`` (3N,) at the phase it sets."""
+        if self._held:
+            self.phases.append(self.phases[-1])
+            poses, dollies, _ = self.motion.at(np.full(self.horizon + 1, self.phases[-1]))
+            poses[:, :, 2] = _unwrap_to(poses[:, :, 2], q.reshape(self.model.n_mbc, 3)[:, 2])
+            return Horizon(poses, np.zeros((self.horizon, 2 * self.model.n_mbc)), dollies)
         tau = self.phase(q)
         self.phases.append(tau)
         times = tau + self.rate * self.period * np.arange(self.horizon + 1)

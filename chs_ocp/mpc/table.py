@@ -9,6 +9,7 @@ Schema (SI units; every key optional except ``t_final``; the defaults are shown)
     plan = "plans/turn"         # track a planned maneuver (a saved OCP result, relative to
                                 # the scenario file) instead of the path (default: none)
     plan_rate = 1.0             # plan time per second of the run (0, 1]
+    plan_deviation_max = 0.5    # [m] farther from the plan, the plan is stopped (default: never)
     period = 0.2                # ... and every other field of chs_ocp.mpc.options.MPCOptions
 
     [mpc.weights]               # chs_ocp.mpc.program.MPCWeights (every field optional)
@@ -62,6 +63,10 @@ class MpcTable(MPCOptions):
     plan_rate : float
         Plan time per second of the run: below 1 the plan is run slower, which leaves track
         speed for the feedback (:class:`chs_ocp.mpc.reference.PlanReference`) [-].
+    plan_deviation_max : float or None
+        Farthest an MBC may stray from its planned position before the NMPC stops the plan
+        and holds the train where the plan stopped [m]
+        (:meth:`chs_ocp.mpc.reference.PlanReference.halt`); None: never.
     noise : NoiseSpec
         Measurement noise.
     """
@@ -78,6 +83,9 @@ class MpcTable(MPCOptions):
     plan_rate: float = quantity("-", "plan time per second of the run (below 1: the plan "
                                      "run slower, track speed left for the feedback)",
                                 default=1.0, gt=0.0, le=1.0, usual=(0.5, 1.0))
+    plan_deviation_max: float | None = quantity(
+        "m", "farthest an MBC may stray from its planned position before the plan is "
+             "stopped (default: never)", default=None, gt=0.0, le=100.0, usual=(0.1, 2.0))
     noise: NoiseSpec = table("measurement noise (standard deviations), seeded",
                              default_factory=NoiseSpec)
 

@@ -71,6 +71,8 @@ class MpcSpec:
         The saved maneuver to track (resolved against the scenario file), or None: the path.
     plan_rate : float
         Plan time per second of the run [-].
+    plan_deviation_max : float or None
+        Farthest an MBC may stray from the plan before the train is stopped [m].
     """
 
     options: MPCOptions
@@ -80,6 +82,7 @@ class MpcSpec:
     initial_heading_deg: float
     plan: Path | None = None
     plan_rate: float = 1.0
+    plan_deviation_max: float | None = None
 
 
 def mpc_spec(scenario: Scenario) -> MpcSpec:
@@ -102,7 +105,8 @@ def mpc_spec(scenario: Scenario) -> MpcSpec:
     plan = (None if table.plan is None
             else Path(os.path.normpath(Path(scenario.source).parent / table.plan)))
     return MpcSpec(table.options(), table.noise, table.t_final, table.initial_offset,
-                   table.initial_heading_deg, plan, table.plan_rate)
+                   table.initial_heading_deg, plan, table.plan_rate,
+                   table.plan_deviation_max)
 
 
 def _first_difference(stored: dict, actual: dict, prefix: str = "") -> str:
@@ -179,7 +183,8 @@ def plan_reference(scenario: Scenario, spec: MpcSpec, nominal: Model,
                              f"planned pose")
     opts = spec.options
     return PlanReference(nominal, motion, scenario.path, opts.period, opts.horizon,
-                         opts.track_speed_max, rate=spec.plan_rate)
+                         opts.track_speed_max, rate=spec.plan_rate,
+                         deviation_max=spec.plan_deviation_max)
 
 
 def run_mpc(scenario: Scenario, out_dir: str | os.PathLike | None = None,
