@@ -34,6 +34,7 @@ REQUIRED = 0.1
 
 FLOORS: dict[str, dict[str, float]] = {
     "nominal": {},
+    "nominal, plan at full speed": {"mpc.plan_rate": 1.0},
     "mu_y = 0.35": {"model.terrain.mu_y": 0.35},
     "mu_y = 0.65": {"model.terrain.mu_y": 0.65},
     "phi = 21": {"model.terrain.friction_angle_deg": 21.0},
@@ -46,7 +47,9 @@ FLOORS: dict[str, dict[str, float]] = {
                               "model.terrain.friction_angle_deg": 21.0,
                               "model.terrain.shear_modulus": 0.033},
 }
-"""Plant floors: ``--set`` keys per row (the model file: mu_y 0.5, phi 30 deg, K 0.025 m)."""
+"""Plant floors: ``--set`` keys per row (the model file: mu_y 0.5, phi 30 deg, K 0.025 m);
+one row runs the plan at full speed (``plan_rate = 1``, the scenario's 0.9) on the nominal
+floor."""
 
 
 def _row(name: str, sets: dict[str, float]) -> dict:
@@ -56,10 +59,15 @@ def _row(name: str, sets: dict[str, float]) -> dict:
     m = result.metrics
     settled = result.t > 10.0
     error = np.column_stack([result.outputs[f"plan_error_{i}"] for i in (1, 2, 3)])
+    clearance = np.column_stack([v for k, v in result.outputs.items()
+                                 if k.startswith("clearance_")]).min(axis=1)
+    worst = int(np.argmin(clearance))
     return {
         "floor": name, "sets": sets, "success": bool(result.success),
         "message": result.message, "route_completed": m["route_completed"],
         "min_clearance_m": m["min_clearance_m"],
+        "min_clearance_at_s": float(result.t[worst]),
+        "plan_error_at_min_clearance_m": float(error[worst].max()),
         "clear": m["min_clearance_m"] >= REQUIRED,
         "plan_rms_error_after_10s_m": float(np.sqrt(np.mean(error[settled] ** 2))),
         "plan_max_error_after_10s_m": float(error[settled].max()),

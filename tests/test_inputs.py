@@ -11,11 +11,21 @@ import pytest
 
 from chs_ocp.cli import EXIT_OK, main
 from chs_ocp.runs.inputs import MODEL_FILE, SCENARIO_FILE, write_inputs
+from chs_ocp.runs.mpc import mpc_spec
 from chs_ocp.runs.scenario import load_scenario
 from chs_ocp.sim.results import load_result
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 PROVENANCE = ("source", "sets", "model", "model_overrides")
+
+
+def _tables(scenario) -> dict:
+    """The scenario's tables without provenance, a plan directory (``[mpc] plan``, relative
+    to the scenario file) resolved."""
+    tables = {k: v for k, v in scenario.to_dict().items() if k not in PROVENANCE}
+    if (tables.get("mpc") or {}).get("plan") is not None:
+        tables["mpc"] = {**tables["mpc"], "plan": str(mpc_spec(scenario).plan)}
+    return tables
 
 
 @pytest.mark.parametrize("file", sorted(PROBLEMS.glob("*.toml")), ids=lambda p: p.stem)
@@ -31,8 +41,8 @@ def test_written_inputs_read_back_as_the_same_scenario(file, sets, tmp_path):
     write_inputs(original, tmp_path)
     again = load_scenario(tmp_path / SCENARIO_FILE)
     assert (tmp_path / MODEL_FILE).is_file()
-    strip = {k: v for k, v in original.to_dict().items() if k not in PROVENANCE}
-    assert {k: v for k, v in again.to_dict().items() if k not in PROVENANCE} == strip
+    strip = _tables(original)
+    assert _tables(again) == strip
     assert _values(again.load_nominal_model()) == _values(original.load_nominal_model())
     assert _values(again.load_model()) == _values(original.load_model())
     if sets.get("model.terrain.mu_y"):

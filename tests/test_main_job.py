@@ -75,7 +75,7 @@ def frenet(job):
 @pytest.fixture(scope="module")
 def outlines(job):
     """Exact clearance (n, 5) of MBCs 1-3 and pigs 1-2 by shapely (GEOS distances), and the
-    largest loop-closure error of the pigs [m] (:func:`outlines.shapely_clearances`)."""
+    largest loop-closure error of the pigs [m] (:func:`job_checks.shapely_clearances`)."""
     return shapely_clearances(job.result, job.scenario)
 
 

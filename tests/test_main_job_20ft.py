@@ -8,8 +8,9 @@ change to the file is ``mpc.compile = "none"`` (the same plans, without 16 s of
 compilation). The claims of the README and of issue 14 are checked on what the command line
 wrote, the clearances recomputed independently with shapely.
 
-Measured (this machine; README table): min clearance 0.139 m nominal (0.108-0.134 m with
-mu_y and K 30 % off); plan tracking RMS 4-6 cm, including the initial 0.3 m; 0 fallbacks.
+Measured (this machine; README table): min clearance 0.139 m nominal (0.108-0.136 m with
+mu_y and K 30 % off, 0.108-0.145 m with phi 30 % high too); plan tracking RMS 4-6 cm,
+including the initial 0.3 m; 0 fallbacks.
 """
 
 from __future__ import annotations
@@ -80,14 +81,18 @@ def test_every_mbc_tracks_its_planned_motion(job):
 def test_a_floor_that_cannot_hold_the_plan_is_reported(tmp_path):
     """On a floor with a 21 deg friction angle (30 deg in the model file: 33 % less thrust)
     the tracks cannot hold the planned turn: MBC 3 falls behind its plan, the NMPC stops the
-    plan once an MBC is 0.5 m off it (and holds the train where the plan stopped), and the
-    summary says so, with the traction limit the plant's tracks were at. (The train still
-    touches the pillar, by 5 cm: README.)"""
+    plan once an MBC is 0.5 m off it and brings the train back to the planned poses there,
+    and the summary says so, with the traction limit the plant's tracks were at. (The train
+    touches the pillar before, by 5 cm: README.)"""
     job = run_job(MAIN_JOB, {**SETS, "model.terrain.friction_angle_deg": 21.0}, tmp_path)
     m, message = job.summary["metrics"], job.summary["message"]
     assert job.summary["success"] is False and not m["route_completed"]
     assert m["halted"] is not None and "from its planned position" in m["halted"]
-    assert "the NMPC held the train" in message and "traction" in message
+    assert "the NMPC stopped the plan and held the train" in message and "traction" in message
     assert m["time_at_traction_limit_s"] > 10.0
     phase = job.result.outputs["plan_phase_s"]
-    assert phase[-1] == phase[-20] < phase.max() + 1e-9  # the plan held where it stopped
+    held = job.result.t > float(m["halted"].split("t = ")[1].split(" s")[0]) + 1.0
+    assert np.ptp(phase[held]) == 0.0 and phase[-1] < m["plan_duration_s"] * 0.9 - 1.0
+    res = job.result  # held: every MBC back inside the limit (measured: 0.31 m at most)
+    error = np.column_stack([res.outputs[f"plan_error_{i}"] for i in (1, 2, 3)])
+    assert error[-1].max() < 0.5

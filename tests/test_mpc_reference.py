@@ -133,7 +133,8 @@ def test_phase_is_the_nearest_plan_time_and_never_runs_back(turn):
 def test_a_train_far_from_its_plan_is_held(turn):
     """``deviation_max``: on the plan no reason to stop; MBC 2 moved 0.6 m off it (limit
     0.5 m) is named with its distance. Held, the phase stays where it was and the horizon is
-    the planned poses there, the tracks at rest; the path reference never stops the train."""
+    the planned poses there (checked clear), the tracks at rest; without a limit a plan
+    reference never stops the train."""
     model, path, motion = turn
     ref = PlanReference(model, motion, path, 0.2, 20, 1.0, window=8.0, deviation_max=0.5)
     on_plan = motion.at(np.array([6.0]))[0][0]
@@ -145,7 +146,7 @@ def test_a_train_far_from_its_plan_is_held(turn):
     assert "MBC 2 is 0.60 m from its planned position" in reason
     ref.hold()
     held = ref(motion.at(np.array([9.0]))[0][0].ravel())
-    assert ref.phases == [pytest.approx(6.0), pytest.approx(6.0)]
+    assert ref.held and ref.phases == [pytest.approx(6.0), pytest.approx(6.0)]
     np.testing.assert_allclose(held.poses, np.repeat(motion.at(np.array([6.0]))[0], 21,
                                                      axis=0), atol=1e-12)
     np.testing.assert_allclose(held.tracks, 0.0)
@@ -191,7 +192,6 @@ def _error(sets) -> ScenarioError:
 
 @pytest.mark.parametrize(("sets", "key", "words"), [
     ({"mpc.plan": "plans/none_here"}, "mpc.plan", "not found"),
-    ({"mpc.plan": "../results/reference"}, "mpc.plan", "not found"),
     ({"initial.s_head": 50.0}, "initial.s_head", "ahead of the plan"),
     ({"mine.corner_cuts": []}, "mpc.plan", "enters the pillars"),
 ])
@@ -202,6 +202,26 @@ def test_bad_plans_are_named(sets, key, words):
     err = _error(sets)
     text = str(err)
     assert key in text and words in text and "\n" not in text
+
+
+def test_a_result_that_is_not_a_plan_is_refused(tmp_path):
+    """A saved simulation is no planned maneuver: one line naming ``mpc.plan``."""
+    scenario = load_scenario(MAIN_JOB)
+    model = scenario.load_model()
+    x0 = initial_state(scenario, model)
+    simulate(model, x0, np.full((10, 6), 0.8), 0.5, dt=0.05).save(tmp_path / "sim")
+    err = _error({"mpc.plan": str(tmp_path / "sim")})
+    assert "mpc.plan" in str(err) and "not a planned maneuver" in str(err)
+
+
+def test_lead_in_accepts_headings_across_the_branch_cut():
+    """A plan heading due west (theta = pi, travel atan2 = -pi + epsilon) or a full turn
+    later (theta = 2 pi heading east) still starts straight."""
+    for heading_deg in (180.0 + 1e-9, 360.0):
+        motion = _straight(heading_deg=heading_deg)
+        turned = PlannedMotion(motion.t, motion.poses.copy(), motion.tracks, motion.dollies)
+        turned.poses[:, :, 2] = math.radians(heading_deg)
+        assert turned.with_lead_in(2.0).lead_in_s == pytest.approx(2.0 / 0.8)
 
 
 def test_a_plan_for_another_train_is_refused(tmp_path):

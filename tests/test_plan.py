@@ -80,8 +80,8 @@ def test_two_mbc_turn_planned_into_20_ft_openings():
 def test_ocp_run_by_continuation_records_its_steps(tmp_path):
     """``[ocp] warm_start = "continuation"``: the 1-MBC turn of a 5 m panel, solved from 6 m
     openings in two steps; the run's result is the last step's optimum (the same time as the
-    planner's, which it is), its re-simulation clear of the 5 m panel's pillars, and every
-    step recorded."""
+    planner's), its re-simulation clear of the 5 m panel's pillars, every step recorded, and
+    the narrowest step the slowest."""
     sets = {"mine.entry_width": 5.0, "mine.crosscut_width": 5.0,
             "ocp.warm_start": "continuation", "ocp.continuation_from_width": 6.0,
             "ocp.continuation_steps": 2}
@@ -92,6 +92,7 @@ def test_ocp_run_by_continuation_records_its_steps(tmp_path):
     assert [round(s["entry_width_m"], 3) for s in steps] == [6.0, 5.5, 5.0]
     assert all(s["accepted"] for s in steps)
     assert result.metadata["warm_start_used"] == "continuation"
+    assert steps[-1]["final_time_s"] > steps[0]["final_time_s"]
     assert result.metrics["final_time_s"] == pytest.approx(steps[-1]["final_time_s"])
     assert result.metrics["resimulation"]["min_clearance_m"] >= 0.0
     own = exact_clearances(scenario.load_model(), scenario.mine, result.x)
@@ -103,3 +104,21 @@ def test_continuation_needs_a_turn():
     the key."""
     with pytest.raises(ScenarioError, match=r"ocp\.warm_start.*problem = 'turn'"):
         load_scenario("problems/straight_run.toml", {"ocp.warm_start": "continuation"})
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)  # four OCP solves of the 3-MBC turn at 80 intervals: about 6 min
+def test_three_mbc_turn_in_20_ft_openings_by_continuation(tmp_path):
+    """``problems/crosscut_turn_min_time.toml`` as shipped: the 3-MBC minimum-time turn in
+    20 ft openings with 1.5 m chamfers, by continuation from 10 m. README: 60.43 s, 0.2 m at
+    the nodes, 0.182 m re-simulated; bands: 1 % on the time (the early stop of L-BFGS at
+    tol 1e-2), the 0.1 m the NMPC needs in the re-simulation."""
+    scenario = load_scenario("problems/crosscut_turn_min_time.toml")
+    result = run_ocp(scenario, tmp_path)
+    assert result.success, result.message
+    assert [round(s["entry_width_m"], 3) for s in result.metadata["continuation"]] == [
+        10.0, 8.699, 7.397, 6.096]
+    assert result.metrics["final_time_s"] == pytest.approx(60.43, rel=0.01)
+    assert result.metrics["resimulation"]["min_clearance_m"] >= 0.1
+    own = exact_clearances(scenario.load_model(), scenario.mine, result.x)
+    assert own["min_clearance"].min() >= 0.2 - 1e-3

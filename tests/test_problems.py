@@ -7,7 +7,8 @@ or optimizer, re-simulation, figures, animation): a shorter simulated time, a st
 along the path, fewer OCP intervals, no JIT compilation, ``lqr_design.py --quick``.
 
 Cost (seconds on the shared 2-core VM, lightly loaded; the animation of up to 120 frames at
-0.1-0.3 s each is a large part): mbc_turn 17, open_loop_turn 18, crosscut_turn 27,
+0.1-0.3 s each is a large part): mbc_turn 17, open_loop_turn 18, crosscut_turn_10m 27,
+crosscut_turn (20 ft, 8 s) 30, crosscut_turn_mismatch (nominal floor) 20,
 mbc_turn_min_time 13, path_tracking 32, crosscut_turn_min_time_10m 77, lqr_design 24 (210 in all).
 """
 
@@ -41,13 +42,15 @@ MPC_FILES = ("clearances.png", "controller.png", "tracking.png")
 OCP_MINE_FILES = ("clearances.png",)  # exact clearances of the optimum and its re-simulation
 
 
-def run_script(name: str, out: Path, *args: str, timeout: float = 280.0) -> None:
-    """Run ``problems/<name>.py --out out *args`` headless; fail with its stderr if not 0."""
+def run_script(name: str, out: Path, *args: str, timeout: float = 280.0,
+               expect: int = 0) -> None:
+    """Run ``problems/<name>.py --out out *args`` headless; fail with its stderr if its exit
+    code is not ``expect``."""
     env = {**os.environ, "MPLBACKEND": "Agg"}
     proc = subprocess.run([sys.executable, str(PROBLEMS / f"{name}.py"), "--out", str(out),
                            *args], capture_output=True, text=True, timeout=timeout,
                           check=False, env=env, cwd=ROOT)
-    assert proc.returncode == 0, f"{name}: exit {proc.returncode}\n{proc.stderr[-3000:]}"
+    assert proc.returncode == expect, f"{name}: exit {proc.returncode}\n{proc.stderr[-3000:]}"
 
 
 def assert_files(directory: Path, *names: str) -> None:
@@ -179,6 +182,35 @@ def test_crosscut_turn_nmpc_completes_the_route(tmp_path):
     lateral = np.column_stack([res.outputs[f"ey_{i}"] for i in (1, 2, 3)])[settled]
     assert np.max(np.sqrt(np.mean(lateral**2, axis=0))) < 0.02
     assert m["min_clearance_m"] >= 0.1
+
+
+def test_crosscut_turn_in_20_ft_tracks_its_plan(tmp_path):
+    """The main job's script (20 ft openings, the planned maneuver tracked), its first 8 s
+    in CasADi's virtual machine (exit 1: the route is not completed in 8 s): the files of an
+    NMPC run that tracks a plan, the initial 0.3 m off the plan removed to 15 cm by 8 s
+    (README: about 4 s), no fallback."""
+    run_script("crosscut_turn", tmp_path, "--t-final", "8", "--set", "mpc.compile=none",
+               "--quiet", expect=1)
+    assert_files(tmp_path, *SIMULATION_FILES, *TRAIN_FILES, *MPC_FILES, "plan_tracking.png")
+    res = load_result(tmp_path)
+    error = np.column_stack([res.outputs[f"plan_error_{i}"] for i in (1, 2, 3)])
+    assert error[0].min() > 0.25 and error[-1].max() < 0.15
+    assert res.metrics["fallbacks"] == 0 and res.metrics["halted"] is None
+
+
+def test_crosscut_turn_mismatch_writes_its_table(tmp_path):
+    """The mismatch table's script on the nominal floor only: a JSON row and a markdown row
+    with the run's own figures (clear by the 0.1 m the job must keep)."""
+    proc = subprocess.run([sys.executable, str(PROBLEMS / "crosscut_turn_mismatch.py"),
+                           "--floors", "nominal", "--out", str(tmp_path)], capture_output=True,
+                          text=True, timeout=280, check=False, cwd=ROOT,
+                          env={**os.environ, "MPLBACKEND": "Agg"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = json.loads((tmp_path / "crosscut_turn_mismatch.json").read_text())["rows"]
+    assert [r["floor"] for r in rows] == ["nominal"]
+    assert rows[0]["route_completed"] and rows[0]["min_clearance_m"] >= 0.1
+    table = (tmp_path / "crosscut_turn_mismatch.md").read_text()
+    assert f"| nominal | yes | {rows[0]['min_clearance_m']:.3f} |" in table
 
 
 def test_mbc_turn_min_time_documented_optimum(tmp_path):

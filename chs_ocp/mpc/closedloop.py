@@ -117,7 +117,12 @@ def _plan_tracking(reference: PlanReference, log_t: np.ndarray, result: Result,
     controller's phase) and ``plan_error_i`` (the distance of its centre from there), and
     their metrics."""
     motion = reference.motion
-    phase = np.interp(result.t, log_t, reference.phases)
+    phases = np.asarray(reference.phases)  # one per period (fewer if a period failed early)
+    phase = np.interp(result.t, log_t[: phases.size], phases)
+    after = np.flatnonzero(result.t > log_t[phases.size - 1] + 1e-9)  # the final sample
+    if not reference.held:
+        for k in after:  # no period started there: the phase of the measured poses
+            phase[k] = reference.phase(result.x[k, : 6 * n_mbc].reshape(n_mbc, 6)[:, :3])
     planned, _, _ = motion.at(phase)
     error = np.hypot(result.x[:, 0 : 6 * n_mbc : 6] - planned[:, :, 0],
                      result.x[:, 1 : 6 * n_mbc : 6] - planned[:, :, 1])
@@ -125,7 +130,10 @@ def _plan_tracking(reference: PlanReference, log_t: np.ndarray, result: Result,
                **{f"plan_error_{i + 1}": error[:, i] for i in range(n_mbc)},
                **{f"plan_{c}_{i + 1}": planned[:, i, k] for i in range(n_mbc)
                   for k, c in enumerate("xy")}}
-    reached = np.flatnonzero(np.asarray(reference.phases) >= motion.duration - 1e-9)
+    # the end reached: within one period of plan time of it (the phase takes the plan's
+    # sample times, and a train stops just short of or past the final poses)
+    end_tol = max(reference.rate * reference.period, float(np.max(np.diff(motion.t))))
+    reached = np.flatnonzero(phases >= motion.duration - end_tol)
     end = float(log_t[reached[0]]) if reached.size else None
     run_duration = motion.duration / reference.rate  # the plan at the reference's rate
     metrics = {
@@ -186,7 +194,7 @@ def run_nmpc(
         ``control_period_s``, ``solve_time_s`` (``median``, ``p95``, ``max``, ``mean``),
         ``iterations``, ``fallbacks``, ``fallback_kinds``, ``max_slack_m``, ``build_time_s``,
         ``final_progress_m`` per MBC, ``route_completed``, ``halted`` (why and when the
-        reference stopped the plan, or None), ``limits``
+        reference stopped the plan and held the train, or None: not a success), ``limits``
         (:func:`chs_ocp.mpc.limits.active_limits`) and ``time_at_<limit>_limit_s`` for each
         of them, with a plan reference ``plan_duration_s`` (with the lead-in, at the
         reference's rate), ``plan_lead_in_s``,
@@ -233,7 +241,7 @@ def run_nmpc(
         "final_progress_m": final.tolist(),
         "route_completed": completed,
         "halted": controller.halted,
-        "success": bool(result.success and completed
+        "success": bool(result.success and completed and controller.halted is None
                         and metrics.get("min_clearance_m", 0.0) >= 0.0
                         and (margin is None or margin >= 0.0)),
     })
@@ -252,7 +260,7 @@ def _why(metrics: dict) -> str:
     """A short reason for an unsuccessful run that completed its time."""
     reasons = []
     if metrics.get("halted"):
-        reasons.append(f"the NMPC held the train where the plan stopped {metrics['halted']}")
+        reasons.append(f"the NMPC stopped the plan and held the train {metrics['halted']}")
     if not metrics["route_completed"]:
         active = [f"{name.replace('_', ' ')} {entry['time_s']:.0f} s ({entry['signal']})"
                   for name, entry in metrics.get("limits", {}).items()

@@ -148,6 +148,9 @@ class NMPC:
                              f"{0.5 * (dolly.travel_max - dolly.travel_min)} m)")
         self.kinematics = kin = (identify_kinematics(model, opts.speed, opts.design_radius)
                                  if kinematics is None else kinematics)
+        if reference is not None and stop_progress is not None:
+            raise ValueError("NMPC: stop_progress is the path reference's; a reference given "
+                             "has its own stop points")
         if reference is None:
             kappa = float(np.max(np.abs(path.point(path.grid)[3])))
             needed = float(np.max(np.abs(kin.track_speeds(np.full(model.n_mbc, opts.speed),
@@ -289,7 +292,8 @@ class NMPC:
 
         Never raises: a failed solve, or an error anywhere in the period, is a fallback of
         the agents concerned (recorded in :attr:`log`). Once the reference says the train
-        must stop (:attr:`halted`), it holds the train where the plan stopped.
+        must stop (:attr:`halted`), it holds the train at the planned poses where the plan
+        stopped, from the next period on.
         """
         opts = self.options
         step_start = time.perf_counter()
@@ -298,15 +302,16 @@ class NMPC:
             plant = x[: 6 * self.model.n_mbc]
             self._u_applied = np.clip(self.kinematics.tracks_for(plant[3::6], plant[5::6]),
                                       -opts.track_speed_max, opts.track_speed_max)
-        if self.halted is None:
-            reason = self.reference.halt(x[: 6 * self.model.n_mbc].reshape(-1, 6)[:, :3].ravel())
-            if reason:  # from now on the reference holds the train where the plan is
-                self.halted = f"at t = {t:.1f} s, {reason}"
-                self.reference.hold()
         try:
             prepared, failure = self._prepare(x), ""
         except Exception as exc:
             prepared, failure = None, f"error: {type(exc).__name__}: {exc}"
+        if self.halted is None and prepared is not None:  # at this period's phase
+            q = x[: 6 * self.model.n_mbc].reshape(-1, 6)[:, :3].ravel()
+            reason = self.reference.halt(q)
+            if reason:  # from the next period on: the planned poses there, at rest
+                self.halted = f"at t = {t:.1f} s, {reason}"
+                self.reference.hold()
         u = np.empty_like(self._u_applied)
         elapsed, iterations, statuses, kinds, slack = 0.0, 0, [], [], 0.0
         for a, agent in enumerate(self._agents):

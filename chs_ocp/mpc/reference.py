@@ -16,8 +16,8 @@ periods and reference dolly positions at the nodes.
   chasing a reference that has run ahead. After the plan's end the reference holds its final
   poses with the tracks at rest. What narrow openings need: in a 20 ft intersection the MBCs
   must leave the centreline by metres (:mod:`chs_ocp.runs.plan`). A train that strays farther
-  than ``deviation_max`` from the plan, the motion checked clear of the pillars, is held where
-  the plan stopped
+  than ``deviation_max`` from the plan, the motion checked clear of the pillars, is brought
+  back to the planned poses where the plan stopped, and held there
   (:meth:`PlanReference.halt`, :meth:`PlanReference.hold`).
 
   A minimum-time plan runs its tracks at their limits, which leaves the feedback nothing to
@@ -187,7 +187,7 @@ class PlannedMotion:
         """Poses (m, N, 3) and dolly positions (m, P) interpolated at the plan times ``tau``
         (m,), held at the ends, and the track speeds (m, 2N) held on each sample step (zero
         after the end: the train at rest)."""
-        tau = np.asarray(tau, dtype=float)
+        tau = np.atleast_1d(np.asarray(tau, dtype=float))
         flat = self.poses.reshape(len(self.t), -1)
         poses = np.column_stack([np.interp(tau, self.t, col) for col in flat.T])
         dollies = np.column_stack([np.interp(tau, self.t, col) for col in self.dollies.T]
@@ -215,8 +215,8 @@ class PlannedMotion:
         direction = self.poses[1, 0, :2] - self.poses[0, 0, :2]
         speed = float(np.hypot(*direction)) / float(self.t[1] - self.t[0])
         travel = math.atan2(direction[1], direction[0])
-        spread = np.degrees(np.ptp(np.concatenate([heading, [travel]])))
-        if spread > STRAIGHT_TOLERANCE_DEG or speed <= 0.0:
+        off = np.degrees(np.abs(np.angle(np.exp(1j * (heading - travel)))))  # wrapped
+        if np.max(off) > STRAIGHT_TOLERANCE_DEG or speed <= 0.0:
             raise ValueError(f"the plan does not start straight and moving (headings "
                              f"{np.degrees(heading).round(1).tolist()} deg, direction of "
                              f"travel {math.degrees(travel):.1f} deg, speed {speed:.3f} m/s): "
@@ -289,7 +289,7 @@ class PlanReference:
         Farthest an MBC centre may be from its planned position at the phase [m]; farther,
         :meth:`halt` gives the reason to stop the plan (the plan is the motion checked clear
         of the pillars: far from it, nothing is known), and the controller then holds the
-        train there (:meth:`hold`). None: never.
+        train at the planned poses there (:meth:`hold`). None: never.
 
     Attributes
     ----------
@@ -297,6 +297,8 @@ class PlanReference:
         The phase of every call so far [s of plan time].
     stop_progress : numpy.ndarray, shape (N,)
         Progress along ``path`` of every MBC's final planned pose [m].
+    held : bool
+        Whether the plan was stopped (:meth:`hold`).
     """
 
     def __init__(self, model: Model, motion: PlannedMotion, path: Path, period: float,
@@ -319,7 +321,7 @@ class PlanReference:
     def reset(self) -> None:
         """Start from the plan's beginning (a new run)."""
         self.phases: list[float] = []
-        self._held = False
+        self.held = False
 
     def phase(self, q: np.ndarray) -> float:
         """The plan time nearest the measured poses ``q`` (3N,), at or after the last phase
@@ -335,8 +337,8 @@ class PlanReference:
 
     def halt(self, q: np.ndarray) -> str:
         """Why the train must stop now: an MBC centre of the measured poses ``q`` (3N,)
-        farther than ``deviation_max`` from its planned position at the last phase (``""``:
-        no reason)."""
+        farther than ``deviation_max`` from its planned position at the last phase (call it
+        after the phase of ``q`` is set; ``""``: no reason)."""
         if self.deviation_max is None or not self.phases:
             return ""
         planned, _, _ = self.motion.at(np.array(self.phases[-1:]))
@@ -349,13 +351,16 @@ class PlanReference:
                 f"plan")
 
     def hold(self) -> None:
-        """Stop the plan where it is: from now on the phase stays and the reference is the
-        planned poses there, at rest."""
-        self._held = True
+        """Stop the plan: from now on the phase stays and the reference is the planned poses
+        there, at rest. Those poses were checked clear of the pillars (the plan's
+        re-simulation), so the train is brought back to a clear configuration and kept there,
+        within its own clearance rows; on a floor it cannot steer on, that may take a while
+        (measured: an MBC 1.7 m off the plan brought back in about 30 s)."""
+        self.held = True
 
     def __call__(self, q: np.ndarray) -> Horizon:
         """The reference for the measured poses ``q`` (3N,) at the phase it sets."""
-        if self._held:
+        if self.held:
             self.phases.append(self.phases[-1])
             poses, dollies, _ = self.motion.at(np.full(self.horizon + 1, self.phases[-1]))
             poses[:, :, 2] = _unwrap_to(poses[:, :, 2], q.reshape(self.model.n_mbc, 3)[:, 2])

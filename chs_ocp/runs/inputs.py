@@ -73,6 +73,10 @@ def effective_inputs(scenario: Scenario, kind: RunKind | None = None
         table["initial"] = {"s_head": initial["s_head"], "speed": initial["speed"]}
     if not table.get("controls"):
         table.pop("controls", None)
+    plan = (table.get("mpc") or {}).get("plan")
+    if plan is not None:  # relative to the scenario file: resolved, so that the copy finds it
+        table["mpc"] = {**table["mpc"], "plan": os.path.normpath(
+            Path(scenario.source).resolve().parent / plan)}
     with warnings.catch_warnings():  # the run's own loading of the model gives the notices
         warnings.simplefilter("ignore", SchemaNotice)
         warnings.simplefilter("ignore", PlausibilityWarning)

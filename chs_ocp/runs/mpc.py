@@ -27,6 +27,7 @@ import json
 import math
 import os
 import re
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -148,11 +149,14 @@ def plan_reference(scenario: Scenario, spec: MpcSpec, nominal: Model,
     where = spec.plan
     try:
         saved = load_result(where)
-    except (FileNotFoundError, ValueError) as exc:
-        raise scenario.error("mpc.plan", str(exc)) from exc
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:  # absent or corrupt
+        raise scenario.error("mpc.plan", f"{where}: cannot be read: {exc}") from exc
     if saved.kind != "ocp":
         raise scenario.error("mpc.plan", f"{where}: a {saved.kind!r} result, not a planned "
                              f"maneuver (a saved OCP)")
+    if not saved.success:
+        raise scenario.error("mpc.plan", f"{where}: the optimization did not succeed "
+                             f"({saved.message}): not a plan")
     actual = json.loads(json.dumps(to_jsonable(nominal.params.to_dict())))
     differs = _first_difference(saved.metadata.get("model") or {}, actual)
     if differs:
@@ -172,8 +176,11 @@ def plan_reference(scenario: Scenario, spec: MpcSpec, nominal: Model,
     starts = [np.column_stack([pose, np.zeros((n, 3))]).ravel()
               for pose in (motion.poses[0], x0[: 6 * n].reshape(n, 6)[:, :3])]
     progress = [PathTracker(nominal, scenario.path).errors(x).s[0] for x in starts]
+    lead = progress[0] - progress[1]
+    if abs(lead) < PLAN_START_TOLERANCE:  # the train placed at the plan's start
+        lead = 0.0
     try:
-        motion = motion.with_lead_in(progress[0] - progress[1])
+        motion = motion.with_lead_in(lead)
     except ValueError as exc:
         raise scenario.error("initial.s_head", f"{where}: {exc}") from exc
     off = np.hypot(*(motion.poses[0, :, :2] - x0[: 6 * n].reshape(n, 6)[:, :2]).T)
@@ -228,8 +235,8 @@ def run_mpc(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     result = run_nmpc(plant, controller, x0, spec.t_final, scenario.mine, spec.noise,
                       progress)
     result.metadata["mpc"] = {
-        **{k: (None if v is None else str(v)) if k == "plan" else v
-           for k, v in dataclasses.asdict(spec).items() if k != "options"},
+        **{k: v for k, v in dataclasses.asdict(spec).items() if k not in ("options", "plan")},
+        "plan": None if spec.plan is None else str(spec.plan),
         "options": {k: (str(v) if k == "structure" else v)
                     for k, v in dataclasses.asdict(spec.options).items()},
     }

@@ -134,7 +134,7 @@ def _by_continuation(scenario: Scenario, spec: OcpOptions, say) -> Result:
     result = plan.steps[-1].result
     result.metadata["warm_start_used"] = "continuation"
     result.metadata["continuation"] = plan.summary()
-    if len(plan.steps) < spec.continuation_steps + 1:  # stopped before the scenario's layout
+    if not plan.accepted:  # a step not accepted (the last, or one before the scenario's layout)
         result.success = False
         result.message = plan.message
     return result

@@ -15,7 +15,7 @@ line). The re-simulation is checked at its samples, every 0.05 s.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,7 +30,7 @@ from chs_ocp.runs.scenario_tables import CrosscutPathTable, build_path
 from chs_ocp.sim.results import Result
 
 __all__ = ["ManeuverPlan", "PlanStep", "continuation_layouts", "continuation_start",
-           "in_layout", "plan_by_continuation"]
+           "in_layout", "plan_by_continuation", "plan_through"]
 
 
 def continuation_start(target: MineLayout, width: float) -> MineLayout:
@@ -147,7 +147,8 @@ def plan_by_continuation(scenario: Scenario, target: MineLayout, steps: int = 4,
     target : MineLayout
         The layout to plan in (same pillars, angle and counts).
     steps : int
-        Layouts after the scenario's, the last one ``target``.
+        Layouts after the scenario's, the last one ``target``
+        (:func:`continuation_layouts`).
     accept_margin : float
         Least exact clearance of the re-simulated train [m].
     ocp : mapping, optional
@@ -160,6 +161,22 @@ def plan_by_continuation(scenario: Scenario, target: MineLayout, steps: int = 4,
     -------
     ManeuverPlan
     """
+    return plan_through(scenario, continuation_layouts(scenario.mine, target, steps),
+                        accept_margin, ocp, progress)
+
+
+def plan_through(scenario: Scenario, layouts: Sequence[MineLayout], accept_margin: float = 0.0,
+                 ocp: Mapping[str, Any] | None = None,
+                 progress: Callable[[str], None] | None = None) -> ManeuverPlan:
+    """Plan the scenario's turn in its own layout, then in each of ``layouts`` in turn, each
+    warm-started from the last accepted optimum moved with the intersection; stop at the first
+    step not accepted (arguments as :func:`plan_by_continuation`'s).
+
+    Returns
+    -------
+    ManeuverPlan
+        Accepted when every step was: the last step's optimum is the maneuver.
+    """
     say = progress or (lambda text: None)
     spec = ocp_spec(scenario)
     if ocp:
@@ -170,7 +187,7 @@ def plan_by_continuation(scenario: Scenario, target: MineLayout, steps: int = 4,
     done: list[PlanStep] = []
     warm: Guess | None = None
     previous = scenario.mine
-    for layout in [scenario.mine, *continuation_layouts(scenario.mine, target, steps)]:
+    for layout in [scenario.mine, *layouts]:
         here = in_layout(scenario, layout)
         if done:
             shift = layout.intersection(entry, crosscut) - previous.intersection(entry, crosscut)
@@ -182,6 +199,8 @@ def plan_by_continuation(scenario: Scenario, target: MineLayout, steps: int = 4,
                        SolverOptions(solver=spec.solver, max_iter=spec.max_iter, tol=spec.tol,
                                      hessian=spec.hessian), guess)
         sim, check = replay(result, nominal, layout=layout)
+        if sim.stats.get("stop_reason") == "interrupted":
+            raise KeyboardInterrupt  # Ctrl-C during the re-simulation: not a failed step
         check["min_dolly_margin_m"] = simulation_metrics(sim, nominal).get("min_dolly_margin_m")
         # the re-simulated train ends where the optimum does (past the exit line, within the
         # turn's lateral tolerance), keeps the margin and every dolly inside its travel
