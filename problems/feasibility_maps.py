@@ -10,16 +10,30 @@ margin; above, the condition does not exclude it (a maneuver must still be plann
     python problems/feasibility_maps.py angle   # width x crosscut angle, left from entry 1
                                                 # (turn = angle) and right from entry 2
                                                 # (turn = 180 deg - angle)
+    python problems/feasibility_maps.py times [--rows 0,0.5]   # minimum times over the cut
+                                                # map's cells that it does not exclude
 
 Writes ``results/reference/feasibility_<map>.json`` and ``.png`` (each cell as it finishes,
 so an interrupted run keeps the cells it has).
+
+``times``: for every corner cut, one continuation (:func:`chs_ocp.runs.plan.plan_through`,
+the OCP of ``problems/crosscut_feasibility_cut.toml``: 80 intervals, 0.2 m at the nodes) from
+10 m openings without cuts through the widths of the cut map from the widest down, each
+warm-started from the last, stopping at the first plan whose re-simulation does not keep
+0.1 m or at a width that the necessary condition excludes. A cell is the plan's minimum time
+(re-simulated on the nominal model: at least 0.1 m from every pillar, dollies inside their
+travel), "no plan" (the continuation's optimum failed its re-simulation), or excluded.
+Several processes may run different ``--rows`` at once: the JSON is updated under a lock.
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import math
+import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -34,6 +48,8 @@ from chs_ocp.config.model_file import load_params
 from chs_ocp.config.params import ModelParams
 from chs_ocp.mine.feasibility import SEARCH_BAND, FeasibilityOptions, analyse_turn
 from chs_ocp.mine.layout import layout_from_dict
+from chs_ocp.runs.plan import continuation_start, in_layout, plan_through
+from chs_ocp.runs.scenario import load_scenario
 from chs_ocp.sim.results import atomic_write_bytes
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -100,9 +116,92 @@ def _figure(cells: list[dict], widths: tuple, rows: tuple, row_key: str, row_lab
     plt.close(fig)
 
 
+PLANNED = ROOT / "problems" / "crosscut_feasibility_cut.toml"
+"""The scenario whose ``[ocp]`` plans every cell of the minimum-time map."""
+
+ACCEPT = 0.1
+"""Least re-simulated clearance of an accepted plan [m] (the NMPC's margin)."""
+
+
+def _update(path: Path, cells: list[dict], key) -> list[dict]:
+    """The map's JSON at ``path`` with ``cells`` replacing those of the same ``key``, written
+    under a lock (other processes may be filling other rows); every cell."""
+    lock_file = Path(tempfile.gettempdir()) / f"chs-ocp-{path.name}-{os.getuid()}.lock"
+    with open(lock_file, "w") as lock:  # not beside the results: nothing left behind there
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        old = json.loads(path.read_text())["cells"] if path.is_file() else []
+        mine = {key(c) for c in cells}
+        merged = [c for c in old if key(c) not in mine] + cells
+        text = json.dumps({"scenario": str(PLANNED.relative_to(ROOT)), "accept_margin_m":
+                           ACCEPT, "cells": merged}, indent=1, allow_nan=False, default=float)
+        atomic_write_bytes(path, text.encode())
+    return merged
+
+
+def _times(rows: list[float] | None, out: Path) -> None:
+    """The minimum-time map (module docstring)."""
+    bounds = {(c["cut"], c["mine"]["entry_width"]): c["upper_m"] for c in json.loads(
+        (out / "feasibility_cut.json").read_text())["cells"]}
+    scenario = load_scenario(PLANNED)
+    easy = in_layout(scenario, continuation_start(scenario.mine, 10.0))
+    path = out / "feasibility_times.json"
+    for cut in rows or CUTS:
+        widths = [w for w in sorted(WIDTHS, reverse=True)
+                  if bounds[(cut, w)] is None or bounds[(cut, w)] >= OPTIONS["margin"]]
+        start = time.perf_counter()
+        plan = plan_through(easy, [layout_from_dict(_layout(w, 90.0, cut)) for w in widths],
+                            accept_margin=ACCEPT, progress=lambda text: print(text, flush=True))
+        cells = [{"cut": cut, "entry_width": w, "excluded": True} for w in WIDTHS
+                 if w not in widths]
+        for step in plan.steps[1:]:
+            cells.append({"cut": cut, "entry_width": step.layout.entry_width,
+                          "excluded": False, "accepted": step.accepted,
+                          "final_time_s": step.result.metrics["final_time_s"],
+                          "resimulated_clearance_m": step.check["min_clearance_m"]})
+        reached = {c["entry_width"] for c in cells}
+        cells += [{"cut": cut, "entry_width": w, "excluded": False, "accepted": None}
+                  for w in widths if w not in reached]  # after a step not accepted
+        merged = _update(path, cells, key=lambda c: (c["cut"], c["entry_width"]))
+        print(f"cut {cut:g}: {plan.message} ({time.perf_counter() - start:.0f} s)", flush=True)
+        _time_figure(merged, out / "feasibility_times.png")
+
+
+def _time_figure(cells: list[dict], path: Path) -> None:
+    grid = np.full((len(CUTS), len(WIDTHS)), np.nan)
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    for c in cells:
+        i, j = CUTS.index(c["cut"]), WIDTHS.index(c["entry_width"])
+        if c["excluded"]:
+            text = "excluded\n(necessary\ncondition)"
+        elif c["accepted"] is None:
+            text = "not planned\n(a wider\nstep failed)"
+        elif not c["accepted"]:
+            text = (f"no plan\n(re-simulated\n{c['resimulated_clearance_m']:+.2f} m)")
+        else:
+            grid[i, j] = c["final_time_s"]
+            text = f"{c['final_time_s']:.1f} s\n({c['resimulated_clearance_m']:.2f} m)"
+        ax.text(j, i, text, ha="center", va="center", fontsize=8, color="black")
+    image = ax.imshow(grid, origin="lower", cmap="viridis_r", aspect="auto")
+    low, high = np.nanmin(grid), np.nanmax(grid)
+    for label in ax.texts:  # white on the dark (slow) end of the colour map
+        j, i = (round(v) for v in label.get_position())
+        if np.isfinite(grid[i, j]) and grid[i, j] > low + 0.6 * (high - low):
+            label.set_color("white")
+    ax.set_xticks(range(len(WIDTHS)), [f"{w:.1f} m\n({w / 0.3048:.0f} ft)" for w in WIDTHS])
+    ax.set_yticks(range(len(CUTS)), [f"{r:g}" for r in CUTS])
+    ax.set_xlabel("opening width (entries and crosscuts)")
+    ax.set_ylabel("corner cut (chamfer at both corners) [m]")
+    fig.colorbar(image, ax=ax, label="minimum time of the planned turn [s]")
+    ax.set_title("3-MBC train, 90 deg left turn: minimum time (re-simulated clearance)",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("map", choices=("cut", "angle"))
+    parser.add_argument("map", choices=("cut", "angle", "times"))
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "reference")
     parser.add_argument("--replot", action="store_true",
                         help="only re-draw the figure from the map's JSON in --out")
@@ -112,6 +211,13 @@ def main() -> None:
     parser.add_argument("--rows", type=lambda t: [float(v) for v in t.split(",")],
                         help="recompute only these corner cuts [m] or angles [deg]")
     args = parser.parse_args()
+    if args.map == "times":
+        if args.replot:
+            _time_figure(json.loads((args.out / "feasibility_times.json").read_text())["cells"],
+                         args.out / "feasibility_times.png")
+        else:
+            _times(args.rows, args.out)
+        return
     params = load_params(ROOT / "models" / "chs_3mbc.toml")
     if args.map == "cut":
         jobs = [(_layout(w, 90.0, c), 1, "left", "cut", c) for c in CUTS for w in WIDTHS]
