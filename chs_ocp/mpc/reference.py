@@ -354,8 +354,9 @@ class PlanReference:
         """Stop the plan: from now on the phase stays and the reference is the planned poses
         there, at rest. Those poses were checked clear of the pillars (the plan's
         re-simulation), so the train is brought back to a clear configuration and kept there,
-        within its own clearance rows; on a floor it cannot steer on, that may take a while
-        (measured: an MBC 1.7 m off the plan brought back in about 30 s)."""
+        within its own clearance rows; on a floor it cannot steer on, not quite (the main job
+        on a 21 deg floor: MBC 3 ends 0.31 m from the held poses,
+        ``tests/test_main_job_20ft.py``)."""
         self.held = True
 
     def __call__(self, q: np.ndarray) -> Horizon:
