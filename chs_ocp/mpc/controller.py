@@ -355,12 +355,9 @@ class NMPC:
             agent.age += 1
             if agent.age < len(agent.plan_u):
                 return agent.plan_u[agent.age], "shifted_plan"
-        return self._towards_rest(self._u_applied[agent.cols_u]), "stop"
-
-    def _towards_rest(self, previous: np.ndarray) -> np.ndarray:
-        """Track speeds one period closer to rest at the acceleration limit."""
         rate = self.options.track_accel_max * self.options.period
-        return previous - np.clip(previous, -rate, rate)
+        previous = self._u_applied[agent.cols_u]
+        return previous - np.clip(previous, -rate, rate), "stop"
 
     # ------------------------------------------------------------------ reporting
     def statistics(self) -> dict:
