@@ -8,7 +8,10 @@
     chs-ocp mpc FILE [same options]       # closed-loop NMPC ([mpc], chs_ocp.runs.mpc)
     chs-ocp feasibility FILE [same options]  # can the train make the turn? ([feasibility])
     chs-ocp run FILE [same options]       # does what the scenario's `run` says
-    chs-ocp show DIR [--animate]          # summary table of a saved run, re-plot into DIR
+    chs-ocp sweep FILE [--grid K=a:b:n] [--values K=v1,v2] [--sample K=dist(...)] [--samples N]
+                  [--seed S] [--scheduler ADDRESS] [--workers N] [--force] [--out DIR]
+                                          # the scenario's run over a grid or a sample of keys
+    chs-ocp show DIR [--animate]          # summary table of a saved run (or sweep), re-plot
     chs-ocp schema KIND [--out FILE]      # JSON Schema: model | terrain | scenario file
 
 Every run writes into ``results/<scenario name>/`` (or ``--out DIR``): ``result.npz`` and
@@ -23,13 +26,23 @@ the controller keeps the model file's values (a plant-model mismatch).
 with the prefix ``model.``, a model value (``model.terrain.mu_y=0.6``); the value is read as a
 TOML value (``0.6``, ``[1, 2]``, ``"text"``), and as a plain string if it is not one.
 
+``sweep`` runs the scenario's run kind once per case of its ``[sweep]`` table and the
+``--grid``/``--values``/``--sample`` options (:mod:`chs_ocp.sweep.spec`), each case in its own
+directory ``cases/<key>/`` under ``--out`` (default ``results/<name>_sweep/``), on a local Dask
+cluster or the scheduler at ``--scheduler`` (:mod:`chs_ocp.sweep.engine`), and writes
+``table.csv``, ``table.parquet`` and the maps; run again, it runs only the cases not finished
+(``--force``: all). Its exit code is 0 when every case ran to its end (whether it succeeded
+or not is in the table), 1 when a case could not run (bad input, crash, timeout).
+
 ``schema`` prints the JSON Schema (draft 2020-12) of a kind of input file, for editors (the
 repository ships them in ``schemas/``, see :mod:`chs_ocp.runs.schema`), or writes it to
 ``--out FILE``.
 
 Exit codes: 0 success; 1 the run stopped early (e.g. a pig out of reach; everything computed
 so far is written); 2 bad input (missing file, invalid scenario or model key, bad ``--set``),
-reported in one line without traceback; 130 interrupted (Ctrl-C; files already written stay).
+reported in one line without traceback; 130 interrupted (Ctrl-C, or SIGTERM from a scheduler
+or ``kill``: what was computed is saved and marked interrupted, files already written stay, no
+temporary file is left).
 """
 
 from __future__ import annotations
@@ -52,7 +65,11 @@ from chs_ocp.runs.dispatch import run_scenario
 from chs_ocp.runs.saved import format_value, saved_model, summary_table
 from chs_ocp.runs.scenario import RunKind, load_scenario
 from chs_ocp.runs.schema import FILE_KINDS, schema_text
+from chs_ocp.sim.interrupt import stop_signals
 from chs_ocp.sim.results import load_result
+from chs_ocp.sweep.command import add_arguments as add_sweep_arguments
+from chs_ocp.sweep.command import show_sweep, sweep_command
+from chs_ocp.sweep.table import SWEEP_FILE
 from chs_ocp.viz.plots import plot_result
 from chs_ocp.viz.topview import ANIMATION_FILE, animate_result
 
@@ -195,9 +212,21 @@ class _StatusLine:
         print("  ".join(parts), file=self.stream, flush=True)
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    """``sweep``: the scenario's run over the cases of a sweep (:mod:`chs_ocp.sweep`)."""
+    sets = dict(parse_set(item) for item in args.set)
+    return sweep_command(args, sets, UsageError, lambda text: _note(args, text))
+
+
 def _show(args: argparse.Namespace) -> int:
-    """``show``: summary table of a saved run, figures re-drawn into its directory."""
+    """``show``: summary table of a saved run (or sweep), figures re-drawn into its
+    directory."""
     directory = Path(args.dir)
+    if (directory / SWEEP_FILE).is_file():
+        try:
+            return show_sweep(directory)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from exc
     try:
         result = load_result(directory)
     except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as exc:
@@ -252,8 +281,17 @@ def _parser() -> argparse.ArgumentParser:
         cmd.add_argument("--method", help="integration method: cvodes, idas, rk4, collocation "
                                           "(same as --set simulate.method=...)")
         cmd.add_argument("--quiet", action="store_true", help="no progress display")
-    show = commands.add_parser("show", help="summary table of a saved run; re-plot into DIR",
-                               description="summary table of a saved run; re-plot into DIR")
+    text = "run the scenario's run over a grid or a sample of scenario and model keys, on Dask"
+    sweep = commands.add_parser("sweep", help=text, description=text)
+    sweep.add_argument("file", help="scenario file, e.g. problems/robustness_map.toml")
+    sweep.add_argument("--out", metavar="DIR", help="output directory (default: "
+                                                    "results/<scenario name>_sweep/)")
+    sweep.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                       help="override a key of every case (as for run); repeatable")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_sweep_arguments(sweep)
+    text = "summary table of a saved run or sweep; re-plot into DIR"
+    show = commands.add_parser("show", help=text, description=text)
     show.add_argument("dir", help="result directory, e.g. results/open_loop_turn")
     show.add_argument("--animate", action="store_true", help="also re-draw animation.gif")
     text = "JSON Schema of a kind of input file (for editors)"
@@ -283,7 +321,7 @@ def _one_line_notice(message, category, filename, lineno, file=None, line=None) 
     print(f"chs-ocp: {category.__name__}: {message}", file=sys.stderr)
 
 
-_COMMANDS = {"show": _show, "schema": _schema}
+_COMMANDS = {"show": _show, "schema": _schema, "sweep": _sweep}
 """The commands other than the runs (:func:`_run`)."""
 
 
@@ -313,7 +351,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         logger.addHandler(handler)
         logger.setLevel(logging.INFO)
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), stop_signals():
             warnings.simplefilter("always", SchemaNotice)
             warnings.showwarning = _one_line_notice
             return _COMMANDS.get(args.command, _run)(args)

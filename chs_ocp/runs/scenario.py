@@ -100,6 +100,7 @@ from chs_ocp.runs.scenario_tables import (
     build_path,
 )
 from chs_ocp.sim.simulate import time_grid
+from chs_ocp.sweep.spec import SweepTable
 
 __all__ = ["RunKind", "Scenario", "ScenarioError", "load_scenario"]
 
@@ -155,6 +156,8 @@ class Scenario:
         The ``[ocp]`` table (read by ``chs_ocp.runs.ocp``).
     mpc : chs_ocp.mpc.table.MpcTable or None
         The ``[mpc]`` table (read by ``chs_ocp.runs.mpc``).
+    sweep : chs_ocp.sweep.spec.SweepTable or None
+        The ``[sweep]`` table (read by ``chs-ocp sweep``; a single run ignores it).
     file_model_overrides : dict of str to object
         The ``[model_overrides]`` of the file alone, without the ``model.`` ``--set`` keys:
         the NMPC's own (nominal) model, while the plant takes :attr:`model_overrides`.
@@ -180,6 +183,7 @@ class Scenario:
     ocp: OcpOptions | None = None
     mpc: MpcTable | None = None
     feasibility: FeasibilityOptions | None = None
+    sweep: SweepTable | None = None
     file_model_overrides: dict[str, object] = field(default_factory=dict)
     set_tables: tuple[str, ...] = ()
 
@@ -410,6 +414,7 @@ def load_scenario(path: str | os.PathLike, sets: Mapping[str, object] | None = N
         ocp=table.ocp,
         mpc=table.mpc,
         feasibility=table.feasibility,
+        sweep=table.sweep,
         file_model_overrides=file_overrides,
         set_tables=tuple(created),
     )

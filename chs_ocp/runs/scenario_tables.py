@@ -46,6 +46,7 @@ from chs_ocp.mpc.table import MpcTable
 from chs_ocp.ocp.options import OcpOptions
 from chs_ocp.physics.model import Model
 from chs_ocp.sim.simulate import DEFAULT_DT, Method
+from chs_ocp.sweep.spec import SweepTable
 
 __all__ = [
     "MAX_STEPS",
@@ -358,6 +359,8 @@ class ScenarioFile(BaseModel):
     mpc: MpcTable | None = table("options of run = 'mpc'", default=None)
     feasibility: FeasibilityOptions | None = table("the turn of run = 'feasibility'",
                                                    default=None)
+    sweep: SweepTable | None = table("what `chs-ocp sweep` varies (other runs ignore it)",
+                                     default=None)
 
     @field_validator("name")
     @classmethod

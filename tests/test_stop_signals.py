@@ -1,0 +1,64 @@
+"""SIGTERM ends a run the way Ctrl-C does (chs_ocp.sim.interrupt.stop_signals): what was
+computed is saved and marked interrupted, exit code 130, no temporary file left behind --
+during the simulation and while the figures are written."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from chs_ocp.sim.results import load_result
+
+SHORT = Path(__file__).resolve().parents[1] / "problems" / "mbc_turn.toml"
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def _run_until(out: Path, line_start: str, *sets: str) -> subprocess.Popen:
+    """Start ``chs-ocp simulate`` and return once it printed a line starting ``line_start``."""
+    argv = [sys.executable, "-m", "chs_ocp.cli", "simulate", str(SHORT), "--out", str(out)]
+    for item in sets:
+        argv += ["--set", item]
+    process = subprocess.Popen(argv, stderr=subprocess.PIPE, stdout=subprocess.PIPE,
+                               text=True, bufsize=1)
+    deadline = time.monotonic() + 200
+    for line in process.stderr:
+        if line.startswith(line_start) or time.monotonic() > deadline:
+            return process
+    raise AssertionError(f"the run ended before printing {line_start!r}")
+
+
+def _hidden(out: Path) -> list[str]:
+    return [p.name for p in out.iterdir() if p.name.startswith(".")]
+
+
+def test_sigterm_during_the_simulation_saves_the_part_simulated(tmp_path):
+    out = tmp_path / "run"
+    process = _run_until(out, "step", "simulate.t_final=3600.0", "simulate.dt=0.01")
+    time.sleep(1.0)
+    process.send_signal(signal.SIGTERM)
+    process.communicate(timeout=200)
+    assert process.returncode == 130
+    result = load_result(out)
+    assert result.stats["stop_reason"] == "interrupted" and result.message == "interrupted"
+    assert 0.0 < result.t[-1] < 3600.0
+    assert json.loads((out / "summary.json").read_text())["success"] is False
+    assert (out / "path.png").is_file() and (out / "animation.gif").is_file()
+    assert _hidden(out) == []
+
+
+def test_sigterm_while_writing_the_animation_leaves_no_temporary_file(tmp_path):
+    out = tmp_path / "run"
+    process = _run_until(out, "writing animation", "simulate.t_final=200.0")
+    process.send_signal(signal.SIGTERM)
+    process.communicate(timeout=200)
+    assert process.returncode == 130
+    assert load_result(out).stats["stop_reason"] == "completed"  # saved before the figures
+    assert not (out / "animation.gif").exists()
+    assert _hidden(out) == []
