@@ -13,13 +13,16 @@ from scipy import stats
 from chs_ocp.cli import main, parse_set
 from chs_ocp.config.errors import InputFileError
 from chs_ocp.runs.scenario import ScenarioError, load_scenario
-from chs_ocp.sweep.cases import SweepError, prepare_cases, toml_literal
+from chs_ocp.sweep.cases import prepare_cases, toml_literal
 from chs_ocp.sweep.execute import flat_metrics
 from chs_ocp.sweep.spec import (
     Distribution,
     GridAxis,
+    SweepError,
     SweepSpec,
     SweepSpecError,
+    is_sweep_file,
+    load_sweep_file,
     parse_distribution,
     parse_grid,
     parse_values,
@@ -210,3 +213,59 @@ def test_flat_metrics_keeps_scalars_and_flattens_one_level():
                     "solve_time_s.max": 0.05, "rms_lateral_offset_m.min": 0.1,
                     "rms_lateral_offset_m.max": 0.3, "route_completed": True, "halted": None,
                     "bad": None}
+
+
+def _sweep_file(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "s.toml"
+    path.write_text(f'name = "s"\nscenario = "{SIMULATE.as_posix()}"\n{text}')
+    return path
+
+
+def test_a_sweep_file_names_its_scenario_and_the_overrides_of_every_case(tmp_path):
+    path = _sweep_file(tmp_path, '[set]\n"simulate.t_final" = 1.5\n'
+                                 '[sweep.grid]\n"model.terrain.mu_y" = {start = 0.4, stop = 0.6, '
+                                 'n = 2}\n[sweep.link]\n"model.terrain.mu_x" = '
+                                 '"model.terrain.mu_y"\n')
+    assert is_sweep_file(path) and not is_sweep_file(SIMULATE)
+    table, scenario = load_sweep_file(path)
+    assert scenario == SIMULATE
+    spec = SweepSpec.build(table.sweep)
+    tasks = prepare_cases(scenario, spec, tmp_path, sets=table.set)
+    assert [t.case.values for t in tasks] == [
+        {"model.terrain.mu_y": 0.4, "model.terrain.mu_x": 0.4},
+        {"model.terrain.mu_y": 0.6, "model.terrain.mu_x": 0.6}]
+    for task, mu in zip(tasks, (0.4, 0.6), strict=True):
+        assert "t_final = 1.5" in task.scenario_toml
+        # model keys of a sweep are the plant's (a controller keeps the model file's)
+        assert f'"terrain.mu_x" = {mu}' in task.scenario_toml
+        assert f'"terrain.mu_y" = {mu}' in task.scenario_toml
+
+
+@pytest.mark.parametrize(("text", "words"), [
+    ('[sweep.values]\n"simulate.t_final" = []\n', ["sweep.values", "no values"]),
+    ('[sweep]\nsamples = 0\n', ["sweep.samples", ">= 1"]),
+    ('[sweep.link]\n"a.b" = "3c"\n', ["'3c'", "dotted"]),
+    ('[sweeps]\n', ["sweeps", "unknown"]),
+])
+def test_a_bad_sweep_file_names_the_file_and_key(tmp_path, text, words):
+    path = _sweep_file(tmp_path, text)
+    with pytest.raises(SweepError) as err:
+        load_sweep_file(path)
+    message = str(err.value)
+    assert message.startswith(str(path)) and "\n" not in message
+    for word in words:
+        assert word in message
+
+
+def test_a_sweep_file_whose_scenario_is_missing_is_refused(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('name = "s"\nscenario = "nowhere.toml"\n[sweep]\n')
+    with pytest.raises(SweepError, match=r"key 'scenario'.*not found.*nowhere\.toml"):
+        load_sweep_file(path)
+    assert main(["sweep", str(path), "--quiet", "--values", "simulate.t_final=1"]) == 2
+
+
+def test_a_link_to_a_key_that_is_not_swept_is_refused():
+    with pytest.raises(SweepSpecError, match=r"linked to 'mine\.width', which is not swept"):
+        SweepSpec.build(grid=["mine.entry_width=5.5:8:2"],
+                        link=["mine.crosscut_width=mine.width"])

@@ -2,7 +2,8 @@
 
 Every file kind of :data:`FILE_KINDS` (``model``: :class:`chs_ocp.config.model_file.ModelFile`;
 ``terrain``: a terrain preset, :class:`chs_ocp.config.model_file.TerrainPreset`; ``scenario``:
-:class:`chs_ocp.runs.scenario_tables.ScenarioFile`) has
+:class:`chs_ocp.runs.scenario_tables.ScenarioFile`; ``sweep``: a sweep file,
+:class:`chs_ocp.sweep.spec.SweepFile`) has
 
 - a JSON Schema (draft 2020-12, :func:`json_schema`; ``chs-ocp schema KIND``) for editors: the
   repository ships it as ``schemas/<kind>.schema.json`` and every shipped TOML file names it
@@ -39,6 +40,7 @@ from pydantic import BaseModel
 
 from chs_ocp.config.model_file import ModelFile, TerrainPreset
 from chs_ocp.runs.scenario_tables import ScenarioFile
+from chs_ocp.sweep.spec import SweepFile
 
 __all__ = ["DOCS", "DRAFT", "FILE_KINDS", "FileKind", "generated_files", "json_schema",
            "key_tables", "schema_file", "schema_text", "with_key_tables"]
@@ -87,10 +89,12 @@ FILE_KINDS: dict[str, FileKind] = {
     "model": FileKind(ModelFile, "chs-ocp model file", "models/*.toml", _terrain_or_preset),
     "terrain": FileKind(TerrainPreset, "chs-ocp terrain preset", "models/terrain/*.toml"),
     "scenario": FileKind(ScenarioFile, "chs-ocp scenario file", "problems/*.toml"),
+    "sweep": FileKind(SweepFile, "chs-ocp sweep file", "problems/sweeps/*.toml"),
 }
 """The file kinds, by the name ``chs-ocp schema`` takes."""
 
-DOCS: dict[str, str] = {"models/README.md": "model", "problems/README.md": "scenario"}
+DOCS: dict[str, str] = {"models/README.md": "model", "problems/README.md": "scenario",
+                        "problems/sweeps/README.md": "sweep"}
 """Docs (relative to the repository root) holding generated key tables: path -> file kind."""
 
 

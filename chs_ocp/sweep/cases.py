@@ -29,7 +29,7 @@ from chs_ocp.runs.dispatch import validate_tables
 from chs_ocp.runs.inputs import MODEL_FILE, effective_inputs
 from chs_ocp.runs.scenario import Scenario, load_scenario
 from chs_ocp.runs.scenario_tables import ScenarioFile
-from chs_ocp.sweep.spec import Case, SweepSpec
+from chs_ocp.sweep.spec import Case, SweepError, SweepSpec
 
 __all__ = ["CASES_DIR", "CaseTask", "SweepError", "case_label", "package_version",
            "prepare_cases", "toml_literal"]
@@ -39,10 +39,6 @@ CASES_DIR = "cases"
 
 SEED_KEY = "mpc.noise.seed"
 """The scenario key that receives a case's seed (NMPC runs; measurement noise)."""
-
-
-class SweepError(InputFileError):
-    """A sweep cannot be made from its inputs (a key, a value, the scheduler address)."""
 
 
 def package_version() -> str:

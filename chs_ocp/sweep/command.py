@@ -17,7 +17,7 @@ from chs_ocp.runs.scenario import load_scenario
 from chs_ocp.sweep.engine import run_sweep
 from chs_ocp.sweep.execute import FINISHED
 from chs_ocp.sweep.progress import ProgressBar
-from chs_ocp.sweep.spec import SweepSpec, SweepSpecError
+from chs_ocp.sweep.spec import SweepSpec, SweepSpecError, is_sweep_file, load_sweep_file
 from chs_ocp.sweep.table import CSV_FILE, SweepResult, load_sweep
 from chs_ocp.viz.sweep import SWEEP_METRICS
 
@@ -37,6 +37,9 @@ def add_arguments(cmd: argparse.ArgumentParser) -> None:
     cmd.add_argument("--sample", metavar="KEY=DIST(...)", action="append", default=[],
                      help="draw KEY from uniform(a,b), loguniform(a,b), normal(m,s), "
                           "truncnormal(m,s,a,b) or choice(v1,...) (repeatable)")
+    cmd.add_argument("--link", metavar="KEY=OTHER", action="append", default=[],
+                     help="KEY takes the value of the swept key OTHER in every case, e.g. "
+                          "mine.crosscut_width=mine.entry_width")
     cmd.add_argument("--samples", type=int, metavar="N", help="number of draws of the "
                                                               "sampled keys")
     cmd.add_argument("--seed", type=int, metavar="S", help="sweep seed (default: [sweep] "
@@ -53,8 +56,9 @@ def add_arguments(cmd: argparse.ArgumentParser) -> None:
 
 def sweep_command(args: argparse.Namespace, sets: dict[str, object],
                   usage_error: type[Exception], note: Callable[[str], None]) -> int:
-    """Run ``chs-ocp sweep``; returns the exit code (0: every case ran to its end; 1: some
-    could not run). Bad options raise ``usage_error``."""
+    """Run ``chs-ocp sweep`` on a scenario file (its ``[sweep]``) or a sweep file (its
+    scenario, ``[set]`` under ``--set``, and ``[sweep]``); returns the exit code (0: every
+    case ran to its end; 1: some could not run). Bad options raise ``usage_error``."""
     if args.workers is not None and args.workers < 1:
         raise usage_error(f"--workers must be >= 1, got {args.workers}")
     if args.workers is not None and args.scheduler is not None:
@@ -62,20 +66,27 @@ def sweep_command(args: argparse.Namespace, sets: dict[str, object],
                           "has its own workers")
     if args.timeout is not None and not args.timeout > 0:
         raise usage_error(f"--timeout must be > 0 s, got {args.timeout:g}")
-    scenario = load_scenario(args.file, sets)
+    if is_sweep_file(args.file):
+        sweep_file, scenario_file = load_sweep_file(args.file)
+        sets = {**sweep_file.set, **sets}
+        table, name = sweep_file.sweep, sweep_file.name
+    else:
+        scenario_file, table, name = Path(args.file), None, None
+    scenario = load_scenario(scenario_file, sets)
+    table = scenario.sweep if table is None else table
     try:
-        spec = SweepSpec.build(scenario.sweep, grid=args.grid, values=args.values,
-                               sample=args.sample, samples=args.samples, seed=args.seed,
-                               timeout=args.timeout)
+        spec = SweepSpec.build(table, grid=args.grid, values=args.values,
+                               sample=args.sample, link=args.link, samples=args.samples,
+                               seed=args.seed, timeout=args.timeout)
     except SweepSpecError as exc:
         raise usage_error(f"{args.file}: {exc}") from None
-    out = Path(args.out) if args.out else Path("results") / f"{scenario.name}_sweep"
+    out = Path(args.out) if args.out else Path("results") / (name or f"{scenario.name}_sweep")
     if out.exists() and not out.is_dir():
         raise usage_error(f"--out: {out} exists and is not a directory")
     note(f"sweep of {scenario.name} ({scenario.run.value}): {spec.count} cases over "
          f"{', '.join(spec.keys)} -> {out}")
     progress = None if args.quiet else ProgressBar(sys.stderr)
-    result = run_sweep(args.file, spec, out, sets=sets, scheduler=args.scheduler,
+    result = run_sweep(scenario_file, spec, out, sets=sets, scheduler=args.scheduler,
                        workers=args.workers, force=args.force, progress=progress, note=note)
     print_table(result)
     unfinished = {s: n for s, n in result.counts().items() if s not in FINISHED}

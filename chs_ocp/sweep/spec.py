@@ -16,10 +16,22 @@ Schema (a ``[sweep]`` table in a scenario file; every key optional)::
     [sweep.sample]              # a distribution per key (drawn with the sweep seed)
     "model.terrain.friction_angle_deg" = "uniform(21, 33)"
 
+    [sweep.link]                # a key that takes the value of a swept key in every case
+    "mine.crosscut_width" = "mine.entry_width"
+
+A **sweep file** (``problems/sweeps/*.toml``, :class:`SweepFile`) names a scenario file
+instead of being one, so that one scenario can be swept in several ways::
+
+    name = "robustness_map"     # default output directory results/<name>/
+    scenario = "../crosscut_turn.toml"   # relative to the sweep file
+    [set]                       # overrides of every case, as --set
+    "mpc.t_final" = 120.0
+    [sweep]                     # as above
+
 Keys are dotted scenario keys as for ``--set`` (``model.*`` keys change the model, for an NMPC
 the plant only). Command line: ``--grid key=start:stop:n``, ``--values key=a,b,c``,
-``--sample key=dist(...)``, ``--samples N``, ``--seed S``; a command-line key replaces the
-file's entry for the same key.
+``--sample key=dist(...)``, ``--link key=other``, ``--samples N``, ``--seed S``; a
+command-line key replaces the file's entry for the same key.
 
 Distributions (:class:`Distribution`): ``uniform(low, high)``, ``loguniform(low, high)``,
 ``normal(mean, std)``, ``truncnormal(mean, std, low, high)``, ``choice(v1, v2, ...)``.
@@ -39,9 +51,11 @@ import dataclasses
 import hashlib
 import itertools
 import math
+import os
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -51,10 +65,12 @@ from chs_ocp.config.declare import (
     TABLE_CONFIG,
     RuleError,
     integer,
+    option,
     problem_of,
     quantity,
     table,
 )
+from chs_ocp.config.errors import InputFileError, read_toml
 
 __all__ = [
     "DISTRIBUTIONS",
@@ -62,9 +78,13 @@ __all__ = [
     "Case",
     "Distribution",
     "GridAxis",
+    "SweepError",
+    "SweepFile",
     "SweepSpec",
     "SweepSpecError",
     "SweepTable",
+    "is_sweep_file",
+    "load_sweep_file",
     "parse_distribution",
     "parse_grid",
     "parse_values",
@@ -89,6 +109,10 @@ _ARITY = {"uniform": 2, "loguniform": 2, "normal": 2, "truncnormal": 4}
 
 class SweepSpecError(ValueError):
     """A sweep axis, value or distribution is invalid; the message names the key."""
+
+
+class SweepError(InputFileError):
+    """A sweep file, or a sweep's key or value, or the scheduler address, is invalid."""
 
 
 def _toml_value(text: str) -> Any:
@@ -218,7 +242,8 @@ def _split_option(option: str, item: str) -> tuple[str, str]:
         raise SweepSpecError(f"{option} {item!r}: expected key=..., e.g. "
                              f"{option} model.terrain.mu_y=" +
                              {"--grid": "0.4:0.8:5", "--values": "0.4,0.6",
-                              "--sample": "'uniform(0.4, 0.8)'"}[option])
+                              "--sample": "'uniform(0.4, 0.8)'",
+                              "--link": "model.terrain.mu_x"}[option])
     return check_key(key.strip()), text.strip()
 
 
@@ -297,8 +322,10 @@ class SweepTable(BaseModel):
     values: dict[str, list[Any]] = table("dotted key -> list of values", default_factory=dict)
     sample: dict[str, str] = table("dotted key -> distribution, e.g. 'uniform(0.5, 0.9)'",
                                    default_factory=dict)
+    link: dict[str, str] = table("dotted key -> the swept key whose value it takes",
+                                 default_factory=dict)
 
-    @field_validator("grid", "sample")
+    @field_validator("grid", "sample", "link")
     @classmethod
     def _keys(cls, mapping: dict[str, Any]) -> dict[str, Any]:
         try:
@@ -328,11 +355,86 @@ class SweepTable(BaseModel):
                 raise ValueError(str(exc)) from None
         return mapping
 
+    @field_validator("link")
+    @classmethod
+    def _linked_to_keys(cls, mapping: dict[str, str]) -> dict[str, str]:
+        for source in mapping.values():
+            try:
+                check_key(source)
+            except SweepSpecError as exc:
+                raise ValueError(str(exc)) from None
+        return mapping
+
     @model_validator(mode="after")
     def _samples_with_sample(self) -> SweepTable:
         if self.sample and self.samples is None:
             raise RuleError("samples", "missing key (required with [sweep.sample])")
         return self
+
+
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+
+
+class SweepFile(BaseModel):
+    """A sweep file: a scenario file, the overrides of every case, and what varies."""
+
+    model_config = ConfigDict(**TABLE_CONFIG, frozen=True)
+
+    name: str = option("plain name (letters, digits, '_', '-', '.'); default output "
+                       "directory results/<name>/")
+    description: str = option("free text", default="")
+    scenario: str = option("the scenario file, relative to the sweep file")
+    set: dict[str, Any] = table("dotted key -> value of every case, as --set",
+                                default_factory=dict)
+    sweep: SweepTable = table("what varies")
+
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, name: str) -> str:
+        if not _NAME.fullmatch(name):
+            raise ValueError(f"must be a plain name (letters, digits, '_', '-', '.'), got "
+                             f"{name!r}")
+        return name
+
+    @field_validator("set")
+    @classmethod
+    def _set_keys(cls, mapping: dict[str, Any]) -> dict[str, Any]:
+        try:
+            return dict(_sweep_keys(mapping))
+        except SweepSpecError as exc:
+            raise ValueError(str(exc)) from None
+
+
+def is_sweep_file(path: str | os.PathLike) -> bool:
+    """The file is a sweep file (it names a ``scenario``), not a scenario file. An unreadable
+    file is not (the scenario loader reports it)."""
+    try:
+        data = read_toml(path)
+    except (OSError, InputFileError):
+        return False
+    return "scenario" in data and "run" not in data
+
+
+def load_sweep_file(path: str | os.PathLike) -> tuple[SweepFile, Path]:
+    """A validated sweep file and its scenario file (resolved against the sweep file's folder).
+
+    Raises
+    ------
+    SweepError
+        Naming the file and the key: bad TOML, unknown or missing keys, bad values, a scenario
+        file that does not exist.
+    """
+    source = os.fspath(path)
+    data = read_toml(path, SweepError)
+    try:
+        table = SweepFile.model_validate(data)
+    except ValidationError as exc:
+        problem = problem_of(exc, SweepFile)
+        raise SweepError(source, problem.keys[0], problem.detail) from None
+    scenario = Path(os.path.normpath(Path(path).parent / table.scenario))
+    if not scenario.is_file():
+        raise SweepError(source, "scenario", f"scenario file not found: {scenario}")
+    return table, scenario
 
 
 # --------------------------------------------------------------------------------------------
@@ -390,6 +492,8 @@ class SweepSpec:
         Sweep seed.
     timeout : float or None
         Seconds after which a case is stopped.
+    link : tuple of (str, str)
+        ``(key, source)``: ``key`` takes the value of the swept key ``source``.
     """
 
     axes: tuple[tuple[str, tuple[Any, ...]], ...] = ()
@@ -397,9 +501,15 @@ class SweepSpec:
     samples: int | None = None
     seed: int = 0
     timeout: float | None = None
+    link: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self) -> None:
         keys = [k for k, _ in self.axes] + [k for k, _ in self.sample]
+        for key, source in self.link:
+            if source not in keys:
+                raise SweepSpecError(f"sweep key {key!r}: linked to {source!r}, which is not "
+                                     "swept")
+        keys += [k for k, _ in self.link]
         repeated = sorted({k for k in keys if keys.count(k) > 1})
         if repeated:
             raise SweepSpecError(f"sweep key {repeated[0]!r}: given twice (a key is a grid, "
@@ -419,8 +529,9 @@ class SweepSpec:
 
     @property
     def keys(self) -> list[str]:
-        """Every swept key, axes first."""
-        return [k for k, _ in self.axes] + [k for k, _ in self.sample]
+        """Every swept key: axes, sampled, linked."""
+        return [k for k, _ in self.axes] + [k for k, _ in self.sample] + \
+            [k for k, _ in self.link]
 
     @property
     def count(self) -> int:
@@ -430,7 +541,7 @@ class SweepSpec:
     @classmethod
     def build(cls, table: SweepTable | None = None, *, grid: Sequence[str] = (),
               values: Sequence[str] = (), sample: Sequence[str] = (),
-              samples: int | None = None, seed: int | None = None,
+              link: Sequence[str] = (), samples: int | None = None, seed: int | None = None,
               timeout: float | None = None) -> SweepSpec:
         """The sweep of a ``[sweep]`` table and the command line's options over it.
 
@@ -438,8 +549,9 @@ class SweepSpec:
         ----------
         table : SweepTable, optional
             The scenario's ``[sweep]``.
-        grid, values, sample : sequence of str
-            ``--grid``, ``--values`` and ``--sample`` items (:func:`parse_grid` etc.).
+        grid, values, sample, link : sequence of str
+            ``--grid``, ``--values``, ``--sample`` and ``--link`` items (:func:`parse_grid`
+            etc.).
         samples, seed, timeout : optional
             ``--samples``, ``--seed``, ``--timeout`` (over the table's).
 
@@ -467,7 +579,12 @@ class SweepSpec:
                 entries[key] = tuple(found.values())
             else:
                 entries[key] = found if isinstance(found, Distribution) else tuple(found)
+        links = dict(table.link)
+        for item in link:
+            key, source = _split_option("--link", item)
+            links[key] = check_key(source)
         return cls(
+            link=tuple(links.items()),
             axes=tuple((k, v) for k, v in entries.items() if not isinstance(v, Distribution)),
             sample=tuple((k, v) for k, v in entries.items() if isinstance(v, Distribution)),
             samples=table.samples if samples is None else samples,
@@ -492,13 +609,15 @@ class SweepSpec:
         for point in itertools.product(*(v for _, v in self.axes)):
             for d, drawn in enumerate(draws):
                 sample = d if self.sample else None
-                out.append(Case(len(out), {**dict(zip(keys, point, strict=True)), **drawn},
-                                sample, case_seed(self.seed, sample)))
+                values = {**dict(zip(keys, point, strict=True)), **drawn}
+                values.update({key: values[source] for key, source in self.link})
+                out.append(Case(len(out), values, sample, case_seed(self.seed, sample)))
         return out
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able description (for ``sweep.json``)."""
         return {"axes": {k: list(v) for k, v in self.axes},
                 "sample": {k: str(d) for k, d in self.sample},
+                "link": dict(self.link),
                 "samples": self.samples, "seed": self.seed, "timeout_s": self.timeout,
                 "cases": self.count}

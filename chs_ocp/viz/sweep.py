@@ -34,6 +34,9 @@ SWEEP_METRICS = {
     "min_clearance_m": ("minimum clearance [m]", "RdYlGn", True),
     "final_time_s": ("minimum time [s]", "viridis_r", False),
     "rms_lateral_offset_m.max": ("RMS lateral offset, worst MBC [m]", "viridis_r", False),
+    "plan_rms_error_m.max": ("RMS distance from the plan, worst MBC [m]", "viridis_r", False),
+    "plan_end_reached_s": ("time to the plan's end [s]", "viridis_r", False),
+    "time_at_traction_limit_s": ("time at a traction limit [s]", "viridis_r", False),
     "solve_time_s.median": ("median NMPC solve time [s]", "viridis_r", False),
     "wall_s": ("wall time of the case [s]", "viridis_r", False),
 }
