@@ -184,3 +184,15 @@ def test_bench_formulation_quick(bench, tmp_path):
         (n, f) for n in (1, 2) for f in ("seed", "relaxed")}
     md = (tmp_path / "formulation.md").read_text()
     assert "### Spectra" in md and "### Per-MBC cost" in md and "**PASS**" in md
+
+
+@pytest.mark.slow
+def test_bench_sweep_quick(bench, tmp_path):
+    """Four cases on 1 and 2 local workers, a separate scheduler + 2 workers, and one by one
+    (about 2 minutes: three clusters and 16 runs of chs-ocp)."""
+    rows = bench("bench_sweep").main(["--quick", "--out", str(tmp_path)])
+    assert [r["engine"] for r in rows] == ["one by one, one process", "Dask, local cluster",
+                                           "Dask, local cluster",
+                                           "Dask, separate scheduler + 2 workers"]
+    assert all(r["cases"] == 4 and r["wall_s"] > 0 for r in rows)
+    check_outputs(tmp_path, "sweep", {"wall_s", "speedup_vs_loop", "overhead_per_case_s"})
