@@ -43,6 +43,7 @@ from chs_ocp.ocp.replay import replay
 from chs_ocp.physics.model import Model
 from chs_ocp.runs.common import initial_state
 from chs_ocp.runs.scenario import Scenario
+from chs_ocp.sim.interrupt import interruptible
 from chs_ocp.sim.results import Result, load_result, to_jsonable
 
 __all__ = ["PLAN_START_TOLERANCE", "MpcSpec", "mpc_spec", "plan_reference", "run_mpc"]
@@ -223,8 +224,9 @@ def run_mpc(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     reference = (None if spec.plan is None
                  else plan_reference(scenario, spec, nominal, initial_state(scenario, nominal)))
     try:
-        controller = NMPC(nominal, scenario.path, scenario.mine, spec.options,
-                          reference=reference)
+        with interruptible():  # (an interrupt is not a compile = "jit" failure)
+            controller = NMPC(nominal, scenario.path, scenario.mine, spec.options,
+                              reference=reference)
     except IdentificationError as exc:  # no steady turn at the design point
         raise scenario.error("mpc.design_radius", str(exc)) from exc
     except ValueError as exc:  # an option that does not fit the model or the path

@@ -64,6 +64,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from chs_ocp.sim.interrupt import interruptible
+
 __all__ = [
     "CACHE_ENV",
     "DEFAULT_FLAGS",
@@ -278,7 +280,8 @@ def _load(path: Path, names: list[str]) -> list[ca.Function] | None:
     if not path.is_file():
         return None
     try:
-        loaded = [ca.external(n, str(path)) for n in names]
+        with interruptible():
+            loaded = [ca.external(n, str(path)) for n in names]
     except RuntimeError:
         log.warning("cannot load %s: compiling it again", path)
         return None

@@ -51,6 +51,7 @@ import numpy as np
 
 from chs_ocp.config.declare import choice, declared, integer, quantity
 from chs_ocp.sim.codegen import CodegenWarning, CompileError, compiled
+from chs_ocp.sim.interrupt import interruptible
 
 __all__ = [
     "Method",
@@ -206,7 +207,8 @@ def spectral_radius(dynamics: ca.Function, x: np.ndarray, u: np.ndarray) -> floa
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
         return math.nan
     try:
-        f = dynamics.expand()
+        with interruptible():
+            f = dynamics.expand()
         sym = ca.SX.sym
     except RuntimeError:  # MX function with calls that cannot be expanded
         f = dynamics
@@ -252,7 +254,8 @@ def build_integrator(
     chooses cvodes' method when ``options.multistep`` is ``"auto"``.
     """
     try:
-        f = dynamics.expand()
+        with interruptible():
+            f = dynamics.expand()
         sym = ca.SX.sym
     except RuntimeError:
         f = dynamics  # compiled code, or calls that cannot be expanded (e.g. a linsol)

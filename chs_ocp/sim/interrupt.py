@@ -8,18 +8,28 @@ Batch schedulers (Slurm, PBS, Kubernetes, a Dask nanny) stop work with SIGTERM, 
 action ends the process at once: nothing computed is written and temporary files stay.
 :func:`stop_signals` makes SIGTERM raise ``KeyboardInterrupt`` too, so that a terminated run
 saves what it has, is marked interrupted, and removes its temporary files (the command line
-runs inside it).
+runs inside it). :func:`end_with_parent` has the process get SIGTERM when the process that
+started it ends (a sweep's worker, :mod:`chs_ocp.sweep.execute`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import os
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["STOP_SIGNALS", "InterruptWatch", "stop_signals"]
+__all__ = ["PARENT_ENV", "STOP_SIGNALS", "InterruptWatch", "end_with_parent", "interruptible",
+           "stop_signals"]
+
+PARENT_ENV = "CHS_OCP_END_WITH_PARENT"
+"""Environment variable: the pid of the process whose end is to end this one too."""
+
+_PR_SET_PDEATHSIG = 1
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 """The signals that stop a run: Ctrl-C, and a scheduler's or ``kill``'s request to stop."""
@@ -42,6 +52,31 @@ def stop_signals() -> Iterator[None]:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+
+
+def end_with_parent() -> bool:
+    """If :data:`PARENT_ENV` names this process's parent, get SIGTERM when the parent's thread
+    that started it ends (Linux ``PR_SET_PDEATHSIG``), or now if it has ended already. Call it
+    inside :func:`stop_signals`, so that the SIGTERM stops the run as Ctrl-C would. The
+    variable is removed (processes started by this one do not inherit it).
+
+    Returns
+    -------
+    bool
+        Whether the request was made (False elsewhere than on Linux, or without the variable).
+    """
+    expected = os.environ.pop(PARENT_ENV, None)
+    if expected is None or not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM) != 0:
+            return False
+    except (OSError, AttributeError):
+        return False
+    if str(os.getppid()) != expected:  # the parent ended before the request was made
+        os.kill(os.getpid(), signal.SIGTERM)
+    return True
 
 
 class InterruptWatch:
@@ -69,3 +104,21 @@ class InterruptWatch:
         for s, handler in self._previous.items():
             signal.signal(s, handler)
         self._previous = {}
+
+
+@contextlib.contextmanager
+def interruptible() -> Iterator[InterruptWatch]:
+    """A CasADi call whose ``RuntimeError`` may be a stop signal in disguise: CasADi reports a
+    Ctrl-C or SIGTERM inside its routines (``expand``, loading compiled code, building a
+    solver) as an error, which a caller that falls back on errors would swallow, and the run
+    would go on. Inside, a stop signal is noted; a ``RuntimeError`` after one, or the end of
+    the block after one, is a ``KeyboardInterrupt``; other errors pass unchanged."""
+    with InterruptWatch() as watch:
+        try:
+            yield watch
+        except RuntimeError:
+            if watch.seen:
+                raise KeyboardInterrupt from None
+            raise
+    if watch.seen:
+        raise KeyboardInterrupt
