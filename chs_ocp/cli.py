@@ -40,7 +40,8 @@ repository ships them in ``schemas/``, see :mod:`chs_ocp.runs.schema`), or write
 
 Exit codes: 0 success; 1 the run stopped early (e.g. a pig out of reach; everything computed
 so far is written); 2 bad input (missing file, invalid scenario or model key, bad ``--set``),
-reported in one line without traceback; 130 interrupted (Ctrl-C, or SIGTERM from a scheduler
+reported in one line without traceback; 3 an unexpected error (a bug; the traceback is
+printed); 130 interrupted (Ctrl-C, or SIGTERM from a scheduler
 or ``kill``: what was computed is saved and marked interrupted, files already written stay, no
 temporary file is left).
 """
@@ -53,6 +54,7 @@ import os
 import sys
 import time
 import tomllib
+import traceback
 import warnings
 import zipfile
 from collections.abc import Sequence
@@ -65,7 +67,7 @@ from chs_ocp.runs.dispatch import run_scenario
 from chs_ocp.runs.saved import format_value, saved_model, summary_table
 from chs_ocp.runs.scenario import RunKind, load_scenario
 from chs_ocp.runs.schema import FILE_KINDS, schema_text
-from chs_ocp.sim.interrupt import stop_signals
+from chs_ocp.sim.interrupt import end_with_parent, stop_signals
 from chs_ocp.sim.results import load_result
 from chs_ocp.sweep.command import add_arguments as add_sweep_arguments
 from chs_ocp.sweep.command import show_sweep, sweep_command
@@ -73,12 +75,13 @@ from chs_ocp.sweep.table import SWEEP_FILE
 from chs_ocp.viz.plots import plot_result
 from chs_ocp.viz.topview import ANIMATION_FILE, animate_result
 
-__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "main",
+__all__ = ["EXIT_BAD_INPUT", "EXIT_ERROR", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "main",
            "main_for_scenario"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
+EXIT_ERROR = 3
 EXIT_INTERRUPTED = 130
 
 RESULTS_DIR = Path("results")
@@ -283,8 +286,10 @@ def _parser() -> argparse.ArgumentParser:
         cmd.add_argument("--quiet", action="store_true", help="no progress display")
     text = "run the scenario's run over a grid or a sample of scenario and model keys, on Dask"
     sweep = commands.add_parser("sweep", help=text, description=text)
-    sweep.add_argument("file", help="scenario file, e.g. problems/robustness_map.toml")
+    sweep.add_argument("file", help="sweep file (e.g. problems/sweeps/robustness_map.toml) or "
+                                    "scenario file (its [sweep] table)")
     sweep.add_argument("--out", metavar="DIR", help="output directory (default: "
+                                                    "results/<sweep file's name>/, or "
                                                     "results/<scenario name>_sweep/)")
     sweep.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                        help="override a key of every case (as for run); repeatable")
@@ -336,7 +341,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        0 success, 1 run stopped early, 2 bad input, 130 interrupted.
+        0 success, 1 run stopped early, 2 bad input, 3 unexpected error, 130 interrupted.
     """
     parser = _parser()
     try:
@@ -352,6 +357,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         logger.setLevel(logging.INFO)
     try:
         with warnings.catch_warnings(), stop_signals():
+            end_with_parent()  # a sweep's case: stop with the worker that started it
             warnings.simplefilter("always", SchemaNotice)
             warnings.showwarning = _one_line_notice
             return _COMMANDS.get(args.command, _run)(args)
@@ -362,6 +368,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("chs-ocp: interrupted (files written so far are kept)", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except Exception as exc:  # a bug: the traceback for the report, and its own exit code
+        traceback.print_exc()
+        print(f"chs-ocp: internal error: {type(exc).__name__}: {exc} (a bug: please report "
+              "it with the traceback above)", file=sys.stderr)
+        return EXIT_ERROR
     finally:
         logger.removeHandler(handler)
         logger.setLevel(level)

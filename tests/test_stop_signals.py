@@ -15,14 +15,16 @@ import pytest
 
 from chs_ocp.sim.results import load_result
 
-SHORT = Path(__file__).resolve().parents[1] / "problems" / "mbc_turn.toml"
+PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
+SHORT = PROBLEMS / "mbc_turn.toml"
 
 pytestmark = pytest.mark.timeout(300)
 
 
-def _run_until(out: Path, line_start: str, *sets: str) -> subprocess.Popen:
-    """Start ``chs-ocp simulate`` and return once it printed a line starting ``line_start``."""
-    argv = [sys.executable, "-m", "chs_ocp.cli", "simulate", str(SHORT), "--out", str(out)]
+def _run_until(out: Path, line_start: str, *sets: str, scenario: Path = SHORT,
+               command: str = "simulate") -> subprocess.Popen:
+    """Start ``chs-ocp COMMAND`` and return once it printed a line starting ``line_start``."""
+    argv = [sys.executable, "-m", "chs_ocp.cli", command, str(scenario), "--out", str(out)]
     for item in sets:
         argv += ["--set", item]
     process = subprocess.Popen(argv, stderr=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -40,7 +42,7 @@ def _hidden(out: Path) -> list[str]:
 
 def test_sigterm_during_the_simulation_saves_the_part_simulated(tmp_path):
     out = tmp_path / "run"
-    process = _run_until(out, "step", "simulate.t_final=3600.0", "simulate.dt=0.01")
+    process = _run_until(out, "step", "simulate.t_final=3600.0")
     time.sleep(1.0)
     process.send_signal(signal.SIGTERM)
     process.communicate(timeout=200)
@@ -61,4 +63,21 @@ def test_sigterm_while_writing_the_animation_leaves_no_temporary_file(tmp_path):
     assert process.returncode == 130
     assert load_result(out).stats["stop_reason"] == "completed"  # saved before the figures
     assert not (out / "animation.gif").exists()
+    assert _hidden(out) == []
+
+
+@pytest.mark.slow
+def test_sigterm_during_an_nmpc_solve_saves_the_closed_loop_so_far(tmp_path):
+    """The NMPC's solver catches the signal as CasADi does Ctrl-C (InterruptWatch): the run
+    stops as interrupted, not as a solver failure with a fallback."""
+    out = tmp_path / "run"
+    process = _run_until(out, "step", scenario=PROBLEMS / "crosscut_turn_10m.toml",
+                         command="mpc")
+    time.sleep(2.0)
+    process.send_signal(signal.SIGTERM)
+    process.communicate(timeout=200)
+    assert process.returncode == 130
+    result = load_result(out)
+    assert result.message == "interrupted" and not result.success
+    assert 0.0 < result.t[-1] < 150.0
     assert _hidden(out) == []

@@ -4,6 +4,7 @@ keeps the finished cases, and a separately started scheduler and worker run a sw
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -18,10 +19,10 @@ import pytest
 
 from chs_ocp.cli import main
 from chs_ocp.sim.results import load_result
-from chs_ocp.sweep import engine
+from chs_ocp.sweep import engine, execute
 from chs_ocp.sweep.cases import prepare_cases
 from chs_ocp.sweep.engine import run_sweep, unfinished
-from chs_ocp.sweep.execute import CASE_FILE, read_record
+from chs_ocp.sweep.execute import CASE_FILE, case_record, finished, read_record, run_case
 from chs_ocp.sweep.spec import SweepSpec
 from chs_ocp.sweep.table import load_sweep
 
@@ -113,13 +114,18 @@ def test_force_and_changed_inputs_select_the_cases_to_run(grid_sweep):
 
 
 def test_a_failing_case_is_recorded_and_the_others_finish(tmp_path):
-    spec = SweepSpec.build(values=["initial.e_d=2.0,10.0"], timeout=None)
+    """Case 1 fails (its run refuses the dolly placement); cases 0 and 2 are the same run
+    (the same effective inputs): it runs once, both rows get its record."""
+    spec = SweepSpec.build(values=["initial.e_d=2.0,10.0,2.0"], timeout=None)
     result = run_sweep(TRAIN, spec, tmp_path, workers=2, sets={"simulate.t_final": 1.0})
     rows = result.rows()
-    assert [r["status"] for r in rows] == ["completed", "bad_input"]
+    assert [r["status"] for r in rows] == ["completed", "bad_input", "completed"]
     assert rows[0]["success"] is True and rows[1]["success"] is False
     assert "initial.e_d" in rows[1]["message"] and "travel" in rows[1]["message"]
     assert rows[1]["exit_code"] == 2
+    assert rows[0]["key"] == rows[2]["key"] and [r["case"] for r in rows] == [0, 1, 2]
+    assert len(list((tmp_path / "cases").iterdir())) == 2
+    assert (rows[0]["t_end_s"], rows[0]["wall_s"]) == (rows[2]["t_end_s"], rows[2]["wall_s"])
 
 
 def test_a_case_past_its_timeout_is_stopped_and_recorded(tmp_path):
@@ -137,12 +143,15 @@ def _start(argv: list[str], **kw) -> subprocess.Popen:
 
 
 def test_ctrl_c_keeps_the_finished_cases_and_saves_the_running_one(tmp_path):
-    """A short and a long case on two workers; Ctrl-C once the short one is finished."""
+    """A short and a long case on two workers; Ctrl-C once the short one is finished, as a
+    terminal sends it: SIGINT to the whole process group (the sweep, its cluster's
+    processes)."""
     out = tmp_path / "s"
     sweep = subprocess.Popen(
         [sys.executable, "-m", "chs_ocp.cli", "sweep", str(SHORT), "--out", str(out),
-         "--values", "simulate.t_final=2.0,3600.0", "--set", "simulate.dt=0.01",
-         "--workers", "2", "--quiet"], stderr=subprocess.PIPE, text=True)
+         "--values", "simulate.t_final=2.0,1800.0", "--set", "simulate.dt=0.01",
+         "--workers", "2", "--quiet"], stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
     deadline = time.monotonic() + 240
     records = []
     while time.monotonic() < deadline and sweep.poll() is None:
@@ -153,14 +162,14 @@ def test_ctrl_c_keeps_the_finished_cases_and_saves_the_running_one(tmp_path):
     assert sweep.poll() is None, sweep.stderr.read()
     long_case = next(d for d in (out / "cases").glob("*") if read_record(d) is None)
     assert not (long_case / "summary.json").exists()  # still simulating
-    sweep.send_signal(signal.SIGINT)
+    os.killpg(sweep.pid, signal.SIGINT)
     _, err = sweep.communicate(timeout=240)
     assert sweep.returncode == 130, err
     table = pd.read_csv(out / "table.csv")
     assert sorted(table["status"]) == ["completed", "interrupted"]
     saved = load_result(long_case)
     assert saved.stats["stop_reason"] == "interrupted"
-    assert 0.0 < saved.t[-1] < 3600.0
+    assert 0.0 < saved.t[-1] < 1800.0
     assert not _hidden(out)
 
 
@@ -201,3 +210,51 @@ def test_an_unreachable_scheduler_is_one_line_naming_the_address(tmp_path, capsy
     assert code == 2
     assert err.startswith("chs-ocp: error:") and "tcp://127.0.0.1:9" in err
     assert "\n" not in err
+
+
+def _task(tmp_path: Path, sweep: str = "a", timeout: float | None = None):
+    (task,) = prepare_cases(SHORT, SweepSpec.build(values=["simulate.t_final=1.0"],
+                                                   timeout=timeout), tmp_path)
+    return dataclasses.replace(task, sweep=sweep)
+
+
+def test_records_read_only_what_the_attempt_wrote(tmp_path):
+    """Exit 1 without a summary of this attempt is an error, not the run's verdict; a summary
+    left by an earlier attempt is not read; a timeout under the same timeout is finished."""
+    task = _task(tmp_path, timeout=60.0)
+    directory = Path(task.directory)
+    directory.mkdir(parents=True)
+    (directory / "summary.json").write_text(json.dumps(
+        {"success": True, "message": "", "kind": "simulation", "metrics": {"t_end_s": 9.0}}))
+    old = time.time() - 3600.0
+    os.utime(directory / "summary.json", (old, old))
+    record = case_record(task, 1, False, 5.0, since=time.time())
+    assert record["status"] == "error" and record["metrics"] == {}
+    assert case_record(task, 1, False, 5.0, since=old)["status"] == "stopped"
+    assert case_record(task, -11, False, 5.0)["status"] == "crashed"
+    assert "SIGSEGV" in case_record(task, -11, False, 5.0)["message"]
+    timed_out = case_record(task, None, True, 60.0, since=time.time())
+    assert timed_out["status"] == "timeout" and finished(timed_out, task)
+    assert not finished(timed_out, dataclasses.replace(task, timeout=120.0))
+    assert not finished(record, task) and not finished(None, task)
+
+
+def test_stopping_a_sweep_leaves_the_runs_of_another_alone(tmp_path, monkeypatch):
+    """stop_cases(sweep) signals that sweep's runs and keeps its queued cases from starting;
+    a run of another sweep on the same worker goes on."""
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    mine = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    monkeypatch.setitem(execute._RUNNING, "other", {other.pid: other})
+    monkeypatch.setitem(execute._RUNNING, "mine", {mine.pid: mine})
+    try:
+        assert execute.running_cases("mine") == 1
+        assert execute.stop_cases("mine") == 1
+        assert mine.wait(timeout=30) == -signal.SIGTERM
+        assert other.poll() is None
+        record = run_case(_task(tmp_path, sweep="mine"))
+        assert record["status"] == "not_run" and not (tmp_path / "cases").exists()
+    finally:
+        execute._STOPPED.discard("mine")
+        for process in (other, mine):
+            process.kill()
+            process.wait()

@@ -21,12 +21,14 @@ from chs_ocp.sweep.spec import (
     SweepError,
     SweepSpec,
     SweepSpecError,
+    SweepTable,
     is_sweep_file,
     load_sweep_file,
     parse_distribution,
     parse_grid,
     parse_values,
 )
+from chs_ocp.sweep.table import SweepResult
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 SIMULATE = PROBLEMS / "open_loop_turn.toml"
@@ -269,3 +271,42 @@ def test_a_link_to_a_key_that_is_not_swept_is_refused():
     with pytest.raises(SweepSpecError, match=r"linked to 'mine\.width', which is not swept"):
         SweepSpec.build(grid=["mine.entry_width=5.5:8:2"],
                         link=["mine.crosscut_width=mine.width"])
+
+
+def test_listed_cases_are_an_axis_of_their_own():
+    table = SweepTable.model_validate({
+        "values": {"mpc.compile": ["none", "jit"]},
+        "cases": [{"mpc.structure": "centralized"},
+                  {"mpc.structure": "centralized", "mpc.rti": True}]})
+    spec = SweepSpec.build(table)
+    assert spec.count == 4
+    assert spec.keys == ["mpc.compile", "mpc.structure", "mpc.rti"]
+    assert [c.values for c in spec.cases()][:2] == [
+        {"mpc.compile": "none", "mpc.structure": "centralized"},
+        {"mpc.compile": "none", "mpc.structure": "centralized", "mpc.rti": True}]
+    with pytest.raises(SweepSpecError, match=r"'mpc\.compile'.*twice"):
+        SweepSpec(axes=(("mpc.compile", ("none",)),), listed=({"mpc.compile": "jit"},))
+    with pytest.raises(ValueError, match="case 1 has no keys"):
+        SweepTable.model_validate({"cases": [{}]})
+
+
+def test_failure_rates_are_clopper_pearson_intervals(tmp_path):
+    """Against the beta quantiles of the exact interval (independent of scipy's binomtest)."""
+    cases = [{"index": i, "key": f"k{i}", "sample": i % 6, "seed": 0,
+              "values": {"mpc.prediction": "kinematic" if i < 6 else "dynamic",
+                         "model.terrain.mu_y": 0.4 + 0.01 * (i % 6)}} for i in range(12)]
+    failed = {0, 3, 4, 7}
+    records = {i: {"status": "stopped" if i in failed else "completed",
+                   "success": i not in failed, "message": "", "metrics": {}}
+               for i in range(11)}  # case 11 did not run
+    result = SweepResult(tmp_path, cases, records, axes=["mpc.prediction"],
+                         sampled=["model.terrain.mu_y"])
+    rates = {r["group"]: r for r in result.failure_rates()}
+    assert set(rates) == {"all", "mpc.prediction=kinematic", "mpc.prediction=dynamic"}
+    for group, k, n in (("all", 4, 11), ("mpc.prediction=kinematic", 3, 6),
+                        ("mpc.prediction=dynamic", 1, 5)):
+        rate = rates[group]
+        assert (rate["failed"], rate["cases"]) == (k, n)
+        assert rate["ci_low"] == pytest.approx(stats.beta.ppf(0.025, k, n - k + 1))
+        assert rate["ci_high"] == pytest.approx(stats.beta.ppf(0.975, k + 1, n - k))
+    assert result.counts() == {"stopped": 4, "completed": 7, "not_run": 1}

@@ -4,10 +4,11 @@
 overrides (and its seed as ``mpc.noise.seed``), checks everything a run would check before it
 starts (unknown keys, bad values, model keys, option tables), and turns the case into a
 :class:`CaseTask`: the text of its effective ``scenario.toml`` and ``model.toml``
-(:mod:`chs_ocp.runs.inputs`), which the worker writes into the case directory and runs, and its
-key, a hash of those inputs, the bytes of the model file and of a tracked plan, and the
-package version. The key names the directory (``cases/<key>/``), so a sweep run again finds
-the cases it finished (:mod:`chs_ocp.sweep.engine`).
+(:mod:`chs_ocp.runs.inputs`), which the worker writes into the case directory and runs, and
+its key, a hash of those inputs (without the scenario's name and description), the bytes of
+the model file and of a tracked plan, and the versions of chs-ocp and CasADi. The key names
+the directory (``cases/<key>/``), so a sweep run again finds the cases it finished
+(:mod:`chs_ocp.sweep.engine`).
 """
 
 from __future__ import annotations
@@ -77,6 +78,9 @@ class CaseTask:
         Text of the case's ``scenario.toml`` and ``model.toml``.
     timeout : float or None
         Seconds after which the worker stops the run.
+    sweep : str
+        Id of the sweep running it (not an input: a stop of this sweep stops it, another
+        sweep on the same workers is left alone).
     """
 
     case: Case
@@ -85,6 +89,7 @@ class CaseTask:
     scenario_toml: str
     model_toml: str
     timeout: float | None = None
+    sweep: str = ""
 
     @property
     def label(self) -> str:
@@ -194,12 +199,19 @@ def prepare_cases(path: str | os.PathLike, spec: SweepSpec, out_dir: str | os.Pa
     return tasks
 
 
+_NOT_KEYED = ("name", "description")
+"""Scenario keys that do not change a run (a new description does not run a sweep again)."""
+
+
 def _case_key(scenario: Scenario, scenario_table: Mapping[str, Any],
               model_table: Mapping[str, Any], version: str) -> str:
-    blob = json.dumps({"scenario": scenario_table, "model": model_table,
+    import casadi
+
+    inputs = {k: v for k, v in scenario_table.items() if k not in _NOT_KEYED}
+    blob = json.dumps({"scenario": inputs, "model": model_table,
                        "model_file": _digest(scenario.model_file),
-                       "plan": _plan_digest(scenario_table), "version": version},
-                      sort_keys=True, default=str)
+                       "plan": _plan_digest(scenario_table), "version": version,
+                       "casadi": casadi.__version__}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

@@ -114,6 +114,12 @@ def print_table(result: SweepResult, stream: Any = None) -> None:
     if len(frame) > _MAX_ROWS:
         print(f"... {len(frame) - _MAX_ROWS} more rows in {result.directory / CSV_FILE}",
               file=stream)
+    if result.sampled:
+        for rate in result.failure_rates():
+            print(f"failure rate ({rate['group']}): {rate['failed']} of {rate['cases']} = "
+                  f"{rate['failure_rate']:.1%}, {rate['confidence']:.0%} interval "
+                  f"[{rate['ci_low']:.1%}, {rate['ci_high']:.1%}] (Clopper-Pearson)",
+                  file=stream)
 
 
 def show_sweep(directory: Path) -> int:

@@ -21,17 +21,28 @@ The output directory::
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime
 import logging
 import os
+import signal
+import threading
 import time
+import uuid
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 from chs_ocp.sim.results import atomic_write_json, software_versions
 from chs_ocp.sweep.cases import CaseTask, SweepError, package_version, prepare_cases
-from chs_ocp.sweep.execute import FINISHED, read_record, run_case, stop_running_cases
+from chs_ocp.sweep.execute import (
+    finished,
+    not_run_record,
+    read_record,
+    run_case,
+    running_cases,
+    stop_cases,
+)
 from chs_ocp.sweep.spec import SweepSpec
 from chs_ocp.sweep.table import SWEEP_FILE, SweepResult
 
@@ -85,11 +96,21 @@ def connect(scheduler: str | None, workers: int | None) -> Any:
             raise SweepError("--scheduler", scheduler, f"cannot reach the scheduler "
                              f"({str(exc).splitlines()[0]})") from None
     n = workers or os.cpu_count() or 1
-    # saturation 1: a case waits on the scheduler, not behind a long case on a worker (and
-    # the scheduler's "processing" counts are the running cases)
-    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+    # saturation 1: a case waits on the scheduler, not behind a long case on a busy worker.
+    # SIGINT ignored while the processes start: they inherit it, so that a Ctrl-C in the
+    # terminal (sent to the whole process group) reaches this process alone, which stops
+    # the cases itself (_stop) instead of the workers dying with them.
+    previous = signal.getsignal(signal.SIGINT)
+    main_thread = threading.current_thread() is threading.main_thread()
+    try:
+        if main_thread:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", silence_logs=logging.ERROR)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, previous)
     return Client(cluster)
 
 
@@ -114,12 +135,8 @@ def _sweep_description(path: Path, spec: SweepSpec, sets: Mapping[str, object],
 
 def _error_record(task: CaseTask, exc: BaseException) -> dict[str, Any]:
     """The record of a case whose task raised (the worker died, a file could not be written)."""
-    return {"index": task.case.index, "key": task.key, "values": task.case.values,
-            "sample": task.case.sample, "seed": task.case.seed, "status": "error",
-            "exit_code": None, "success": False,
-            "message": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
-            "wall_s": None, "host": None, "version": package_version(), "kind": None,
-            "cost": None, "metrics": {}}
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    return {**not_run_record(task, f"{type(exc).__name__}: {text}"), "status": "error"}
 
 
 def run_sweep(path: str | os.PathLike, spec: SweepSpec, out_dir: str | os.PathLike, *,
@@ -171,103 +188,134 @@ def run_sweep(path: str | os.PathLike, spec: SweepSpec, out_dir: str | os.PathLi
     tasks = prepare_cases(path, spec, out, sets, note=say)
     todo = unfinished(tasks, force)
     client = connect(scheduler, workers) if todo else None  # before anything is written
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / SWEEP_FILE, _sweep_description(path, spec, sets, tasks))
-    running = {t.case.index for t in todo}
-    records = {t.case.index: read_record(t.directory) for t in tasks
-               if t.case.index not in running}
-    result = SweepResult(out, tasks, records, axes=[k for k, _ in spec.axes],
-                         sampled=[k for k, _ in spec.sample])
-    if client is None:
-        say(f"all {len(tasks)} cases are finished already (--force runs them again)")
-        result.write()
-        return result
-    say(f"{len(todo)} of {len(tasks)} cases on {_where(client)}"
-        + (f"; {len(tasks) - len(todo)} finished before" if len(todo) < len(tasks) else ""))
+    result = None
     try:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out / SWEEP_FILE, _sweep_description(path, spec, sets, tasks))
+        running = {t.case.index for t in todo}
+        records = {t.case.index: read_record(t.directory) for t in tasks
+                   if t.case.index not in running}
+        result = SweepResult(out, tasks, records, axes=[k for k, _ in spec.axes],
+                             sampled=[k for k, _ in spec.sample])
+        if client is None:
+            say(f"all {len(tasks)} cases are finished already (--force runs them again)")
+            return result
+        say(f"{len(todo)} of {len(tasks)} cases on {_where(client)}"
+            + (f"; {len(tasks) - len(todo)} finished before" if len(todo) < len(tasks)
+               else ""))
         _gather(client, todo, records, progress, len(tasks) - len(todo), say)
+        return result
     finally:
         progress.close()
-        with contextlib.suppress(Exception):
-            _close(client)
+        if client is not None:
+            with contextlib.suppress(Exception):
+                _close(client)
+        if result is not None:
+            _write(result, say)
+
+
+def _write(result: SweepResult, say: Callable[[str], None]) -> None:
+    """Write the table; a figure that cannot be drawn is reported, not raised (the table and
+    the cases are what a stopped sweep must keep)."""
+    try:
         result.write()
-    return result
+    except OSError:
+        raise
+    except Exception as exc:
+        say(f"the sweep's figures were not all drawn: {type(exc).__name__}: {exc}")
 
 
 def _finished(task: CaseTask) -> bool:
-    record = read_record(task.directory)
-    return record is not None and record.get("key") == task.key and \
-        record.get("status") in FINISHED
+    return finished(read_record(task.directory), task)
 
 
 def unfinished(tasks: list[CaseTask], force: bool = False) -> list[CaseTask]:
     """The cases to run: every one with ``force``; else those whose directory holds no
-    finished record (``case.json`` of the same key with a status in ``FINISHED``)."""
+    finished record (:func:`chs_ocp.sweep.execute.finished`)."""
     return [task for task in tasks if force or not _finished(task)]
 
 
 def _where(client: Any) -> str:
     workers = client.scheduler_info().get("workers", {})
     threads = sum(w.get("nthreads", 1) for w in workers.values())
-    return f"{len(workers)} worker(s), {threads} thread(s) at {client.scheduler.address}"
+    where = f"{len(workers)} worker(s), {threads} thread(s) at {client.scheduler.address}"
+    return where + ("" if workers else " (none yet: the cases wait for workers to join)")
 
 
-def _running(client: Any) -> int:
+def _running(client: Any, sweep: str) -> int:
+    """Runs of this sweep going on the workers (their own count, not the scheduler's)."""
     with contextlib.suppress(Exception):
-        return sum(len(keys) for keys in client.processing().values())
+        return sum(client.run(running_cases, sweep, on_error="ignore").values())
     return 0
 
 
 def _gather(client: Any, todo: list[CaseTask], records: dict[int, dict[str, Any]],
             progress: SweepProgress, skipped: int, say: Callable[[str], None]) -> None:
-    """Submit ``todo``, put each record into ``records`` as it comes (see :func:`run_sweep`)."""
+    """Submit ``todo``, put each record into ``records`` as it comes (see :func:`run_sweep`).
+
+    Cases of the same key (the same effective inputs: a ``choice`` drawn twice) run once;
+    each gets the record of that run under its own index, draw and seed.
+    """
     from dask.distributed import wait
 
-    futures = {client.submit(run_case, task, key=f"case-{task.key}-{task.case.index}",
-                             pure=False, retries=0): task for task in todo}
+    sweep = uuid.uuid4().hex
+    same: dict[str, list[CaseTask]] = {}
+    for task in todo:
+        same.setdefault(task.key, []).append(task)
     progress.start(len(todo), skipped)
-    pending = set(futures)
-    done = failed = 0
+    futures: dict[Any, str] = {}
+    counts = {"done": 0, "failed": 0}
     try:
+        for key, group in same.items():
+            task = dataclasses.replace(group[0], sweep=sweep)
+            futures[client.submit(run_case, task, key=f"case-{key}-{sweep[:8]}", pure=False,
+                                  retries=0)] = key
+        pending = set(futures)
+        last = 0.0
         while pending:
             try:
-                finished, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
+                finished_now, pending = wait(pending, timeout=1.0,
+                                             return_when="FIRST_COMPLETED")
             except TimeoutError:
-                finished = set()
-            for future in finished:
-                record = _record_of(future, futures[future])
-                records[record["index"]] = record
-                done += 1
-                failed += not record["success"]
-            progress.update(done, failed, _running(client))
+                finished_now = set()
+            for future in finished_now:
+                _store(future, same[futures[future]], records, counts)
+            if finished_now or time.monotonic() - last > 2.0:
+                last = time.monotonic()
+                progress.update(counts["done"], counts["failed"], _running(client, sweep))
     except KeyboardInterrupt:
-        say("stopping: the running cases save what they computed (Ctrl-C again to leave "
-            "them)")
-        _stop(client, futures, pending, records)
+        say("stopping: the running cases save what they computed")
+        _stop(client, sweep, futures, same, records, counts)
         raise
 
 
-def _record_of(future: Any, task: CaseTask) -> dict[str, Any]:
+def _store(future: Any, group: list[CaseTask], records: dict[int, dict[str, Any]],
+           counts: dict[str, int]) -> None:
+    """The record of a finished task, for every case of its key."""
     try:
-        return future.result()
+        record = future.result()
     except Exception as exc:  # the task itself failed: recorded, the sweep goes on
-        return _error_record(task, exc)
+        record = _error_record(group[0], exc)
+    for task in group:
+        records[task.case.index] = {**record, "index": task.case.index,
+                                    "sample": task.case.sample, "seed": task.case.seed,
+                                    "values": task.case.values}
+        counts["done"] += 1
+        counts["failed"] += not record["success"]
 
 
-def _stop(client: Any, futures: dict[Any, CaseTask], pending: set[Any],
-          records: dict[int, dict[str, Any]]) -> None:
-    """Cancel the queued cases, stop the running ones and collect what they saved."""
+def _stop(client: Any, sweep: str, futures: dict[Any, str], same: dict[str, list[CaseTask]],
+          records: dict[int, dict[str, Any]], counts: dict[str, int]) -> None:
+    """Stop the sweep on every worker (its runs save what they computed, its cases not
+    started are not started) and collect the records that come back."""
     from dask.distributed import wait
 
-    running = {key for keys in client.processing().values() for key in keys}
-    queued = [f for f in pending if f.key not in running]
-    client.cancel(queued)
-    client.run(stop_running_cases)
-    active = [f for f in pending if f.key in running]
-    deadline = time.monotonic() + STOP_WAIT_S
+    with contextlib.suppress(Exception):
+        client.run(stop_cases, sweep, on_error="ignore")
+    pending = [f for f in futures if not f.done()]
     with contextlib.suppress(TimeoutError):
-        wait(active, timeout=max(0.0, deadline - time.monotonic()))
-    for future in active:
-        if future.done():
-            record = _record_of(future, futures[future])
-            records[record["index"]] = record
+        wait(pending, timeout=STOP_WAIT_S)
+    for future in futures:
+        if future.done() and same[futures[future]][0].case.index not in records:
+            _store(future, same[futures[future]], records, counts)
+    client.cancel([f for f in futures if not f.done()])

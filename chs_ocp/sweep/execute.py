@@ -1,22 +1,24 @@
 """One case of a sweep, run on a worker: :func:`run_case`.
 
-The case runs as its own ``chs-ocp run`` process (the worker's Python): a crash of the solver
-(a segmentation fault in compiled code, memory exhausted) ends that process, not the worker,
-and is recorded with its exit status; and a run stopped by SIGTERM -- a timeout, the sweep's
-Ctrl-C, a scheduler ending the worker -- saves what it computed, marked interrupted, exactly
-as a single run does (:func:`chs_ocp.sim.interrupt.stop_signals`). On Linux the run gets
-SIGTERM when the worker's thread that started it ends (``PR_SET_PDEATHSIG``), so a worker
-killed by its scheduler does not leave runs behind.
+The case runs as its own ``chs-ocp run`` process (the worker's Python) in a session of its own:
+a crash of the solver (a segmentation fault in compiled code, memory exhausted) ends that
+process, not the worker, and is recorded with its exit status; a Ctrl-C in the terminal of the
+sweep does not reach it directly; and a run stopped by SIGTERM -- a timeout, the sweep's Ctrl-C
+(:func:`stop_cases`), a scheduler ending the worker -- saves what it computed, marked
+interrupted, exactly as a single run does (:func:`chs_ocp.sim.interrupt.stop_signals`). On
+Linux the run gets SIGTERM when the worker's thread that started it ends
+(:func:`chs_ocp.sim.interrupt.end_with_parent`), so a worker killed by its scheduler does not
+leave runs behind.
 
-The worker writes the case's ``scenario.toml`` and ``model.toml`` into its directory, runs
-it, and writes ``case.json``, the case's record (:func:`case_record`), last: a directory
-without it is not finished.
+The worker writes the case's ``scenario.toml`` and ``model.toml`` into its directory, runs it
+(``run.pid`` names the run while it runs: a second attempt at the same case, after its worker
+was lost, waits for the first to end), and writes ``case.json``, the case's record
+(:func:`case_record`), last: a directory without it is not finished.
 """
 
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import json
 import math
 import os
@@ -30,11 +32,13 @@ from pathlib import Path
 from typing import Any
 
 from chs_ocp.runs.inputs import MODEL_FILE, SCENARIO_FILE
+from chs_ocp.sim.interrupt import PARENT_ENV
 from chs_ocp.sim.results import atomic_write_bytes, atomic_write_json
 from chs_ocp.sweep.cases import CaseTask, package_version
 
-__all__ = ["CASE_FILE", "FINISHED", "LOG_FILE", "case_record", "flat_metrics", "read_record",
-           "run_case", "stop_running_cases"]
+__all__ = ["CASE_FILE", "FINISHED", "LOG_FILE", "PID_FILE", "case_record", "finished",
+           "flat_metrics", "not_run_record", "read_record", "run_case", "running_cases",
+           "stop_cases"]
 
 CASE_FILE = "case.json"
 """The record of a finished (or failed) case, in its directory."""
@@ -42,40 +46,45 @@ CASE_FILE = "case.json"
 LOG_FILE = "log.txt"
 """What the case's run printed (stdout and stderr)."""
 
+PID_FILE = "run.pid"
+"""``<pid> <host>`` of the case's run while it runs."""
+
 STOP_GRACE_S = 300.0
 """Seconds a stopped run gets to save what it computed before it is killed."""
 
 FINISHED = ("completed", "stopped")
 """Statuses of a case that ran to its end (the run succeeded, or reported why it did not):
-a resumed sweep skips them; every other status is run again."""
+a resumed sweep skips them (and a timeout under the same timeout); every other status is run
+again."""
 
-_STATUS_OF_EXIT = {0: "completed", 1: "stopped", 2: "bad_input", 130: "interrupted"}
+_STATUS_OF_EXIT = {0: "completed", 1: "stopped", 2: "bad_input", 3: "error",
+                   130: "interrupted"}
 
-_LIBC: Any = None
-if sys.platform.startswith("linux"):
-    with contextlib.suppress(OSError):
-        _LIBC = ctypes.CDLL(None, use_errno=True)  # loaded here: not in the forked child
-
-_PR_SET_PDEATHSIG = 1
-
-_RUNNING: dict[int, subprocess.Popen] = {}
+_RUNNING: dict[str, dict[int, subprocess.Popen]] = {}
+"""Sweep id -> pid -> the runs this worker process has going."""
+_STOPPED: set[str] = set()
+"""Sweeps that were stopped: their cases not started yet are not started."""
 _RUNNING_LOCK = threading.Lock()
 
 
-def _end_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
-    if _LIBC is not None:
-        _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-
-
-def stop_running_cases() -> int:
-    """SIGTERM to every run this worker process has going (the sweep's Ctrl-C: each saves
-    what it computed and is recorded as interrupted). Returns how many were signalled."""
+def stop_cases(sweep: str) -> int:
+    """Stop sweep ``sweep`` on this worker (run by ``Client.run`` on every worker at the
+    sweep's Ctrl-C): its runs get SIGTERM (each saves what it computed and is recorded as
+    interrupted), its cases not started yet are not started. Other sweeps on the same workers
+    are not touched. Returns how many runs were signalled."""
     with _RUNNING_LOCK:
-        running = list(_RUNNING.values())
+        _STOPPED.add(sweep)
+        running = list(_RUNNING.get(sweep, {}).values())
     for process in running:
         with contextlib.suppress(ProcessLookupError):
             process.send_signal(signal.SIGTERM)
     return len(running)
+
+
+def running_cases(sweep: str) -> int:
+    """How many runs of sweep ``sweep`` this worker has going (for the progress display)."""
+    with _RUNNING_LOCK:
+        return len(_RUNNING.get(sweep, {}))
 
 
 def _wait(process: subprocess.Popen, timeout: float | None) -> bool:
@@ -94,6 +103,29 @@ def _wait(process: subprocess.Popen, timeout: float | None) -> bool:
         return True
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _wait_for_earlier_run(out: Path) -> None:
+    """An earlier attempt at this case whose worker was lost may still be saving what it
+    computed: wait for it to end (at most :data:`STOP_GRACE_S`) before this one starts."""
+    try:
+        pid_text, host = (out / PID_FILE).read_text().split()
+        pid = int(pid_text)
+    except (OSError, ValueError):
+        return
+    deadline = time.monotonic() + STOP_GRACE_S
+    while host == socket.gethostname() and _alive(pid) and time.monotonic() < deadline:
+        time.sleep(1.0)
+
+
 def run_case(task: CaseTask) -> dict[str, Any]:
     """Run one case in its directory and return its record (also written as ``case.json``).
 
@@ -105,30 +137,61 @@ def run_case(task: CaseTask) -> dict[str, Any]:
     Returns
     -------
     dict
-        :func:`case_record`.
+        :func:`case_record`; :func:`not_run_record` if its sweep was stopped first.
     """
+    with _RUNNING_LOCK:
+        if task.sweep in _STOPPED:
+            return not_run_record(task)
     out = Path(task.directory)
     out.mkdir(parents=True, exist_ok=True)
+    _wait_for_earlier_run(out)
     (out / CASE_FILE).unlink(missing_ok=True)
     atomic_write_bytes(out / SCENARIO_FILE, task.scenario_toml.encode())
     atomic_write_bytes(out / MODEL_FILE, task.model_toml.encode())
     command = [sys.executable, "-m", "chs_ocp.cli", "run", str(out / SCENARIO_FILE),
                "--out", str(out), "--quiet"]
-    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONUNBUFFERED": "1"}
+    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONUNBUFFERED": "1",
+           PARENT_ENV: str(os.getpid())}
     start = time.time()
     with open(out / LOG_FILE, "wb") as log:
-        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                   stdin=subprocess.DEVNULL, preexec_fn=_end_with_parent)
         with _RUNNING_LOCK:
-            _RUNNING[process.pid] = process
+            if task.sweep in _STOPPED:
+                return not_run_record(task)
+            process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                       stdin=subprocess.DEVNULL, start_new_session=True)
+            _RUNNING.setdefault(task.sweep, {})[process.pid] = process
         try:
+            atomic_write_bytes(out / PID_FILE, f"{process.pid} {socket.gethostname()}".encode())
             timed_out = _wait(process, task.timeout)
         finally:
+            if process.poll() is None:  # this thread was stopped: so is the run
+                process.send_signal(signal.SIGTERM)
             with _RUNNING_LOCK:
-                _RUNNING.pop(process.pid, None)
-    record = case_record(task, process.returncode, timed_out, time.time() - start)
+                _RUNNING.get(task.sweep, {}).pop(process.pid, None)
+    (out / PID_FILE).unlink(missing_ok=True)
+    record = case_record(task, process.returncode, timed_out, time.time() - start, since=start)
     atomic_write_json(out / CASE_FILE, record)
     return record
+
+
+def not_run_record(task: CaseTask, message: str = "not run: the sweep was stopped"
+                   ) -> dict[str, Any]:
+    """The record of a case that did not run (its sweep stopped, or its task failed)."""
+    return {"index": task.case.index, "key": task.key, "values": task.case.values,
+            "sample": task.case.sample, "seed": task.case.seed, "status": "not_run",
+            "exit_code": None, "success": False, "message": message, "wall_s": None,
+            "host": None, "version": package_version(), "kind": None, "cost": None,
+            "timeout_s": task.timeout, "metrics": {}}
+
+
+def finished(record: dict[str, Any] | None, task: CaseTask) -> bool:
+    """``record`` is a finished run of ``task``: the same key, and a status of
+    :data:`FINISHED`, or a timeout under the same timeout (it would time out again)."""
+    if record is None or record.get("key") != task.key:
+        return False
+    status = record.get("status")
+    return status in FINISHED or (status == "timeout" and record.get("timeout_s") ==
+                                  task.timeout)
 
 
 def _last_error(directory: Path) -> str:
@@ -144,20 +207,37 @@ def _last_error(directory: Path) -> str:
 
 
 def case_record(task: CaseTask, exit_code: int | None, timed_out: bool,
-                wall_s: float) -> dict[str, Any]:
+                wall_s: float, since: float = 0.0) -> dict[str, Any]:
     """The record of a case that ran: inputs, how it ended, its summary's scalar metrics.
+
+    Parameters
+    ----------
+    task : CaseTask
+        The case.
+    exit_code : int or None
+        Of its ``chs-ocp run`` process (negative: the signal that ended it).
+    timed_out : bool
+        It was stopped at its timeout.
+    wall_s : float
+        Wall time of the run [s].
+    since : float
+        Start of the run (``time.time()``): a ``summary.json`` older than this is an earlier
+        attempt's and is not read.
 
     Returns
     -------
     dict
         ``index, key, values, sample, seed, status`` (``completed``, ``stopped`` -- the run
-        ended early and said why --, ``bad_input``, ``interrupted``, ``timeout``,
-        ``crashed``), ``exit_code``, ``success``, ``message``, ``wall_s``, ``host``,
-        ``version``, ``kind``, ``cost`` and ``metrics`` (:func:`flat_metrics`).
+        ended early and said why --, ``bad_input``, ``error`` -- an unexpected error, the
+        traceback in ``log.txt`` --, ``interrupted``, ``timeout``, ``crashed``),
+        ``exit_code``, ``success``, ``message``, ``wall_s``, ``host``, ``version``, ``kind``,
+        ``cost``, ``timeout_s`` and ``metrics`` (:func:`flat_metrics`).
     """
     directory = Path(task.directory)
     status = "timeout" if timed_out else _STATUS_OF_EXIT.get(exit_code, "crashed")
-    summary = _summary(directory)
+    summary = _summary(directory, since)
+    if status == "stopped" and not summary:  # exit 1 without a summary: not the run's verdict
+        status = "error"
     message = summary.get("message", "") if summary else ""
     if status not in FINISHED:
         detail = _last_error(directory)
@@ -177,13 +257,18 @@ def case_record(task: CaseTask, exit_code: int | None, timed_out: bool,
         "exit_code": exit_code, "success": bool(summary.get("success")) and status ==
         "completed", "message": message, "wall_s": wall_s, "host": socket.gethostname(),
         "version": package_version(), "kind": summary.get("kind"),
-        "cost": summary.get("cost"), "metrics": flat_metrics(summary.get("metrics") or {}),
+        "cost": summary.get("cost"), "timeout_s": task.timeout,
+        "metrics": flat_metrics(summary.get("metrics") or {}),
     }
 
 
-def _summary(directory: Path) -> dict[str, Any]:
+def _summary(directory: Path, since: float) -> dict[str, Any]:
+    """The run's ``summary.json`` if it was written at or after ``since``, else ``{}``."""
+    path = directory / "summary.json"
     try:
-        return json.loads((directory / "summary.json").read_text())
+        if path.stat().st_mtime < since - 1.0:  # (file-system time stamps are coarse)
+            return {}
+        return json.loads(path.read_text())
     except (OSError, ValueError):
         return {}
 

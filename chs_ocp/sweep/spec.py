@@ -19,6 +19,12 @@ Schema (a ``[sweep]`` table in a scenario file; every key optional)::
     [sweep.link]                # a key that takes the value of a swept key in every case
     "mine.crosscut_width" = "mine.entry_width"
 
+    [[sweep.cases]]             # listed cases: each a set of keys, an axis of its own
+    "mpc.structure" = "centralized"
+    [[sweep.cases]]
+    "mpc.structure" = "centralized"
+    "mpc.rti" = true
+
 A **sweep file** (``problems/sweeps/*.toml``, :class:`SweepFile`) names a scenario file
 instead of being one, so that one scenario can be swept in several ways::
 
@@ -37,8 +43,10 @@ Distributions (:class:`Distribution`): ``uniform(low, high)``, ``loguniform(low,
 ``normal(mean, std)``, ``truncnormal(mean, std, low, high)``, ``choice(v1, v2, ...)``.
 
 Cases (:meth:`SweepSpec.cases`): the Cartesian product of the grid and value axes, in the order
-declared (the file's first, then the command line's), each combined with every one of the
-``samples`` draws, so that every grid point sees the same random floors (paired comparisons).
+declared (the file's first, then the command line's), then of the listed ``[[sweep.cases]]``
+(for combinations that are not a product: a controller with its own options), each combined
+with every one of the ``samples`` draws, so that every grid point sees the same random floors
+(paired comparisons).
 Every key's draws come from its own stream (the sweep seed and the key), so adding a key does
 not change the draws of the others. A case's own seed (:attr:`Case.seed`, given to the run as
 ``mpc.noise.seed``) depends on the sweep seed and the draw only: the grid points of one draw
@@ -324,6 +332,8 @@ class SweepTable(BaseModel):
                                    default_factory=dict)
     link: dict[str, str] = table("dotted key -> the swept key whose value it takes",
                                  default_factory=dict)
+    cases: list[dict[str, Any]] = table("listed cases, each a table of dotted keys and "
+                                        "values", default_factory=list)
 
     @field_validator("grid", "sample", "link")
     @classmethod
@@ -355,6 +365,18 @@ class SweepTable(BaseModel):
                 raise ValueError(str(exc)) from None
         return mapping
 
+    @field_validator("cases")
+    @classmethod
+    def _listed_keys(cls, listed: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        for i, case in enumerate(listed):
+            if not case:
+                raise ValueError(f"case {i + 1} has no keys")
+            try:
+                _sweep_keys(case)
+            except SweepSpecError as exc:
+                raise ValueError(f"case {i + 1}: {exc}") from None
+        return listed
+
     @field_validator("link")
     @classmethod
     def _linked_to_keys(cls, mapping: dict[str, str]) -> dict[str, str]:
@@ -369,6 +391,13 @@ class SweepTable(BaseModel):
     def _samples_with_sample(self) -> SweepTable:
         if self.sample and self.samples is None:
             raise RuleError("samples", "missing key (required with [sweep.sample])")
+        tables = {"grid": self.grid, "values": self.values, "sample": self.sample,
+                  "link": self.link}
+        for name, mapping in tables.items():
+            for other, keys in tables.items():
+                if other > name and (twice := sorted(set(mapping) & set(keys))):
+                    raise RuleError(f"{other}.{twice[0]}", f"also in [sweep.{name}]: a key "
+                                    "is swept once")
         return self
 
 
@@ -494,6 +523,8 @@ class SweepSpec:
         Seconds after which a case is stopped.
     link : tuple of (str, str)
         ``(key, source)``: ``key`` takes the value of the swept key ``source``.
+    listed : tuple of dict
+        Listed cases (``[[sweep.cases]]``): each a dict of dotted keys and values.
     """
 
     axes: tuple[tuple[str, tuple[Any, ...]], ...] = ()
@@ -502,9 +533,11 @@ class SweepSpec:
     seed: int = 0
     timeout: float | None = None
     link: tuple[tuple[str, str], ...] = ()
+    listed: tuple[dict[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         keys = [k for k, _ in self.axes] + [k for k, _ in self.sample]
+        keys += [k for k in self._listed_keys() if any(k == j for j in keys)]
         for key, source in self.link:
             if source not in keys:
                 raise SweepSpecError(f"sweep key {key!r}: linked to {source!r}, which is not "
@@ -514,7 +547,7 @@ class SweepSpec:
         if repeated:
             raise SweepSpecError(f"sweep key {repeated[0]!r}: given twice (a key is a grid, "
                                  "a list of values or a distribution, once)")
-        if not keys:
+        if not keys and not self.listed:
             raise SweepSpecError("nothing to sweep: give a [sweep] table with grid, values "
                                  "or sample keys, or --grid / --values / --sample")
         if self.sample and self.samples is None:
@@ -523,20 +556,27 @@ class SweepSpec:
         if self.samples is not None and self.samples < 1:
             raise SweepSpecError(f"--samples must be >= 1, got {self.samples}")
         if self.samples is not None and not self.sample:
-            object.__setattr__(self, "samples", None)  # no sampled key: nothing to draw
+            raise SweepSpecError(f"--samples {self.samples}: no key is sampled (--sample or "
+                                 "[sweep.sample])")
+        if not 0 <= self.seed < 2**32:
+            raise SweepSpecError(f"--seed must be in [0, 2**32), got {self.seed}")
         if self.count > MAX_CASES:
             raise SweepSpecError(f"the sweep has {self.count} cases, more than {MAX_CASES}")
 
+    def _listed_keys(self) -> list[str]:
+        return list(dict.fromkeys(k for case in self.listed for k in case))
+
     @property
     def keys(self) -> list[str]:
-        """Every swept key: axes, sampled, linked."""
-        return [k for k, _ in self.axes] + [k for k, _ in self.sample] + \
-            [k for k, _ in self.link]
+        """Every swept key: axes, listed, sampled, linked."""
+        return [k for k, _ in self.axes] + self._listed_keys() + \
+            [k for k, _ in self.sample] + [k for k, _ in self.link]
 
     @property
     def count(self) -> int:
         """Number of cases."""
-        return math.prod(len(v) for _, v in self.axes) * (self.samples or 1)
+        return (math.prod(len(v) for _, v in self.axes) * max(1, len(self.listed))
+                * (self.samples or 1))
 
     @classmethod
     def build(cls, table: SweepTable | None = None, *, grid: Sequence[str] = (),
@@ -584,6 +624,7 @@ class SweepSpec:
             key, source = _split_option("--link", item)
             links[key] = check_key(source)
         return cls(
+            listed=tuple(dict(case) for case in table.cases),
             link=tuple(links.items()),
             axes=tuple((k, v) for k, v in entries.items() if not isinstance(v, Distribution)),
             sample=tuple((k, v) for k, v in entries.items() if isinstance(v, Distribution)),
@@ -606,10 +647,11 @@ class SweepSpec:
         draws = self.draws()
         keys = [k for k, _ in self.axes]
         out = []
-        for point in itertools.product(*(v for _, v in self.axes)):
+        for point, listed in itertools.product(itertools.product(*(v for _, v in self.axes)),
+                                               self.listed or ({},)):
             for d, drawn in enumerate(draws):
                 sample = d if self.sample else None
-                values = {**dict(zip(keys, point, strict=True)), **drawn}
+                values = {**dict(zip(keys, point, strict=True)), **listed, **drawn}
                 values.update({key: values[source] for key, source in self.link})
                 out.append(Case(len(out), values, sample, case_seed(self.seed, sample)))
         return out
@@ -618,6 +660,6 @@ class SweepSpec:
         """JSON-able description (for ``sweep.json``)."""
         return {"axes": {k: list(v) for k, v in self.axes},
                 "sample": {k: str(d) for k, d in self.sample},
-                "link": dict(self.link),
+                "link": dict(self.link), "listed": [dict(c) for c in self.listed],
                 "samples": self.samples, "seed": self.seed, "timeout_s": self.timeout,
                 "cases": self.count}

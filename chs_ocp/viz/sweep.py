@@ -6,11 +6,12 @@ every metric of :data:`SWEEP_METRICS` that the cases report:
 - ``map_<metric>.png``: a heat map over the first two numeric swept keys with more than one
   value, one panel per combination of the other swept keys (e.g. the prediction), every cell
   labelled with its value; with samples, the mean over the draws (for ``success``, the share
-  of the draws that succeeded); cells without a value are blank;
+  of the draws that succeeded); cells without a value are blank; the minimum clearance is
+  red below 0 (a body inside a pillar) and green above;
 - ``curve_<metric>.png``: with one numeric swept key, the metric over it, one curve per
   combination of the other keys;
-- ``samples_<metric>.png``: with sampled keys, the metric of every case over each sampled key,
-  green where the case succeeded, red where not;
+- ``samples_<metric>.png``: with sampled keys, the metric of every case over each numeric
+  sampled key, green where the case succeeded, red where not;
 - ``violin.png``: with sampled keys, the spread of every metric, one violin per combination
   of the grid and value keys.
 """
@@ -24,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.colors import TwoSlopeNorm
 
 from chs_ocp.viz.figure import new_figure, save_png
 
@@ -117,6 +119,10 @@ def _map(frame: Any, metric: str, x: str, y: str, facets: list[str], out: Path) 
     vmin, vmax = (0.0, 1.0) if metric == "success" else (finite.min(), finite.max())
     if vmin == vmax:
         vmin, vmax = vmin - 0.5, vmax + 0.5
+    norm = None
+    if metric == "min_clearance_m" and vmin < 0.0 < vmax:  # red inside the pillars
+        norm = TwoSlopeNorm(vcenter=0.0, vmin=vmin, vmax=vmax)
+        vmin = vmax = None
     image = None
     for ax, (title, mask) in zip(axs, panels, strict=False):
         cells = np.full((len(ys), len(xs)), np.nan)
@@ -129,7 +135,7 @@ def _map(frame: Any, metric: str, x: str, y: str, facets: list[str], out: Path) 
                 if vals.size:
                     cells[j, i] = vals.mean()
                     ax.text(i, j, f"{cells[j, i]:.3g}", ha="center", va="center", fontsize=7)
-        image = ax.imshow(cells, origin="lower", cmap=cmap, vmin=vmin, vmax=vmax,
+        image = ax.imshow(cells, origin="lower", cmap=cmap, vmin=vmin, vmax=vmax, norm=norm,
                           aspect="auto")
         ax.set_xticks(range(len(xs)), [f"{v:.4g}" for v in xs], rotation=45)
         ax.set_yticks(range(len(ys)), [f"{v:.4g}" for v in ys])
@@ -235,8 +241,9 @@ def plot_sweep(frame: Any, axes: Sequence[str], sampled: Sequence[str],
             files.append(_map(frame, metric, numeric[0], numeric[1], others, out))
         elif len(numeric) == 1:
             files.append(_curve(frame, metric, numeric[0], others, out))
-        if sampled:
-            files.append(_samples(frame, metric, list(sampled), out))
+        numeric_sampled = [k for k in sampled if _numeric(frame[k])]
+        if numeric_sampled:
+            files.append(_samples(frame, metric, numeric_sampled, out))
     if sampled:
         violin = _violins(frame, metrics, [k for k in axes if len(_unique(frame, k)) > 1],
                           out)

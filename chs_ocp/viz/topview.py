@@ -211,12 +211,14 @@ def animate_result(result: Result, model: Model, out_path: str | os.PathLike,
             return [*patches, label]
 
         animation = FuncAnimation(fig, update, frames=frames, blit=False)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".gif")
-        os.close(fd)
-        try:
+        tmp = None
+        try:  # the temporary file made inside: a stop signal leaves none behind
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".gif")
+            os.close(fd)
             animation.save(tmp, writer=PillowWriter(fps=fps), dpi=_GIF_DPI)
             os.chmod(tmp, 0o644)
             os.replace(tmp, path)
         finally:
-            Path(tmp).unlink(missing_ok=True)
+            if tmp is not None:
+                Path(tmp).unlink(missing_ok=True)
     return path
