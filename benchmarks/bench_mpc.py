@@ -2,7 +2,8 @@
 
 Every row is one full closed-loop run of ``problems/crosscut_turn_10m.toml`` (the 3-MBC train
 through the 90 deg turn, 0.2 s period, 4 s horizon, measurement noise as in the file) on the
-full nonlinear plant, run one after the other on the same machine:
+full nonlinear plant; the rows are the listed cases of one sweep (:mod:`chs_ocp.sweep`), run
+one after the other by default (``--workers 1``) on the same machine:
 
 - the controllers side by side: centralized (IPOPT to convergence), centralized real-time
   iteration (one ``sqpmethod`` step with OSQP per period), decentralized (one IPOPT agent per
@@ -23,12 +24,16 @@ about 10 min on a 2-core machine).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import common
 
-from chs_ocp.runs.mpc import run_mpc
 from chs_ocp.runs.scenario import load_scenario
+from chs_ocp.sim.results import load_result
+from chs_ocp.sweep.engine import run_sweep
+from chs_ocp.sweep.execute import FINISHED
+from chs_ocp.sweep.spec import SweepSpec
 
 SCENARIO = common.REPO_ROOT / "problems" / "crosscut_turn_10m.toml"
 COLUMNS = (
@@ -72,37 +77,54 @@ TERRAIN = {"mu_y": "terrain.mu_y", "phi": "terrain.friction_angle_deg",
            "K": "terrain.shear_modulus"}
 
 
-def run(controller: str, compile_mode: str, plant: dict[str, float],
-        t_final: float | None) -> dict[str, Any]:
-    """One closed-loop run and its row."""
-    sets: dict[str, object] = {**CONTROLLERS[controller], "mpc.compile": compile_mode}
-    sets.update({f"model.{key}": value for key, value in plant.items()})
-    if t_final is not None:
-        sets["mpc.t_final"] = t_final
-    res = run_mpc(load_scenario(SCENARIO, sets))
-    m = res.metrics
-    after = res.t > 10.0
-    rms_after = max(float((res.outputs[f"ey_{i}"][after] ** 2).mean() ** 0.5)
-                    if after.any() else float("nan") for i in (1, 2, 3))
+def _case(controller: str, compile_mode: str, plant: dict[str, float]) -> dict[str, Any]:
+    """The scenario keys of one row: the controller's options and the plant's floor."""
+    return {**CONTROLLERS[controller], "mpc.compile": compile_mode,
+            **{f"model.{key}": value for key, value in plant.items()}}
+
+
+def _row(job: tuple[str, str, dict[str, float]], record: dict[str, Any],
+         directory: Path) -> dict[str, Any]:
+    """A row from a case's record (its summary's metrics) and its saved outputs."""
+    controller, compile_mode, plant = job
+    m = record["metrics"]
+    rms_after = float("nan")
+    if record["status"] in FINISHED:
+        res = load_result(directory)
+        after = res.t > 10.0
+        rms_after = max(float((res.outputs[f"ey_{i}"][after] ** 2).mean() ** 0.5)
+                        if after.any() else float("nan") for i in (1, 2, 3))
     return {
         "controller": controller, "compile": compile_mode,
         "plant": next((name for name, floor in FLOORS.items() if floor == plant), None)
         or ", ".join(f"{k} = {v:.4g}" for k, v in plant.items()) or "nominal",
-        "success": res.success, "min_clearance_m": m["min_clearance_m"],
-        "max_lateral_m": max(m["max_lateral_offset_m"]),
-        "rms_lateral_m": max(m["rms_lateral_offset_m"]),
+        "success": record["success"], "min_clearance_m": m.get("min_clearance_m"),
+        "max_lateral_m": m.get("max_lateral_offset_m.max"),
+        "rms_lateral_m": m.get("rms_lateral_offset_m.max"),
         "rms_lateral_after_10s_m": rms_after,
-        "min_dolly_margin_m": m["min_dolly_margin_m"],
-        "median_ms": 1e3 * m["solve_time_s"]["median"],
-        "p95_ms": 1e3 * m["solve_time_s"]["p95"], "max_ms": 1e3 * m["solve_time_s"]["max"],
-        "max_after_first_ms": 1e3 * m["solve_time_after_first_s"]["max"],
-        "step_median_ms": 1e3 * m["step_time_s"]["median"],
-        "median_iterations": m["iterations"]["median"], "fallbacks": m["fallbacks"],
-        "build_s": m["build_time_s"], "message": res.message,
-        "route_completed": m["route_completed"],
-        "traction_s": m["time_at_traction_limit_s"],
-        "track_speed_s": m["time_at_track_speed_limit_s"],
+        "min_dolly_margin_m": m.get("min_dolly_margin_m"),
+        "median_ms": 1e3 * m.get("solve_time_s.median", float("nan")),
+        "p95_ms": 1e3 * m.get("solve_time_s.p95", float("nan")),
+        "max_ms": 1e3 * m.get("solve_time_s.max", float("nan")),
+        "max_after_first_ms": 1e3 * m.get("solve_time_after_first_s.max", float("nan")),
+        "step_median_ms": 1e3 * m.get("step_time_s.median", float("nan")),
+        "median_iterations": m.get("iterations.median"), "fallbacks": m.get("fallbacks"),
+        "build_s": m.get("build_time_s"), "message": record["message"],
+        "route_completed": m.get("route_completed"),
+        "traction_s": m.get("time_at_traction_limit_s"),
+        "track_speed_s": m.get("time_at_track_speed_limit_s"),
     }
+
+
+def run(jobs: list[tuple[str, str, dict[str, float]]], t_final: float | None, out: Path,
+        workers: int, resume: bool) -> list[dict[str, Any]]:
+    """The rows as one sweep of listed cases (``chs-ocp sweep``, one case per row)."""
+    spec = SweepSpec(listed=tuple(_case(*job) for job in jobs))
+    sets = {} if t_final is None else {"mpc.t_final": t_final}
+    result = run_sweep(SCENARIO, spec, out, sets=sets, workers=workers, force=not resume,
+                       note=print)
+    return [_row(job, result.records[case["index"]], out / "cases" / case["key"])
+            for job, case in zip(jobs, result.cases, strict=True)]
 
 
 def _verdicts(rows: list[dict[str, Any]]) -> list[str]:
@@ -146,6 +168,11 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     parser = common.base_parser(__doc__.splitlines()[0])
     parser.add_argument("--prediction-rows", action="store_true",
                         help="only the rows of the dynamic-prediction comparison (issue 13)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="cases run at once (default 1: timings of one case per core "
+                             "with the other core free)")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the cases finished by an earlier run (default: all anew)")
     args = parser.parse_args(argv)
     t_final = 2.0 if args.quick else None
     compiled = ["none"] if args.quick or common.c_compiler() is None else ["none", "jit"]
@@ -167,21 +194,18 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             field = key.split(".")[1]
             for factor in (0.7, 1.3):
                 jobs.append(("centralized", "none", {key: factor * nominal[field]}))
-    rows = []
-    for controller, mode, plant in jobs:
-        rows.append(run(controller, mode, plant, t_final))
-        print(f"{controller:16s} {mode:5s} {rows[-1]['plant']:32s} "
-              f"median {rows[-1]['median_ms']:.2f} ms, clearance "
-              f"{rows[-1]['min_clearance_m']:.3f} m", flush=True)
+    name = "mpc_prediction" if args.prediction_rows else "mpc"
+    rows = run(jobs, t_final, Path(args.out) / f"{name}_sweep", args.workers, args.resume)
     notes = [
         "One full run of problems/crosscut_turn_10m.toml per row (150 s of simulated time, 750 "
-        "control periods, measurement noise of the file), run one after the other in this "
-        "process; solve times per control period, all agents summed.",
+        "control periods, measurement noise of the file), the rows the listed cases of one "
+        f"sweep (results in {name}_sweep/, a case directory per row) on {args.workers} "
+        "worker(s), each case its own chs-ocp process; solve times per control period, all "
+        "agents summed.",
         "plant: terrain keys of the simulated plant that differ from the model file (the "
         "controller keeps the file's values); K = shear_modulus [m], phi in degrees.",
         *([] if args.quick else _verdicts(rows)),
     ]
-    name = "mpc_prediction" if args.prediction_rows else "mpc"
     common.write_results(args.out, name, rows, COLUMNS, "Closed-loop NMPC",
                          {"quick": args.quick, "scenario": str(SCENARIO.name),
                           "jobs": [[c, m, p] for c, m, p in jobs]}, notes)

@@ -69,6 +69,7 @@ def _sweep(n: int, t_final: float, out: Path, workers: int | None,
            scheduler: str | None) -> dict[str, Any]:
     tic = time.perf_counter()
     client = engine.connect(scheduler, workers)
+    client.wait_for_workers(workers or 2, timeout=120)
     startup = time.perf_counter() - tic
     original = engine.connect
     engine.connect = lambda *args: client  # the cluster's start-up is timed apart
@@ -94,14 +95,16 @@ def _separate(n: int, t_final: float, out: Path) -> dict[str, Any]:
                                    "127.0.0.1", "--port", "0", "--no-dashboard",
                                    "--scheduler-file", str(address_file)], **quiet)]
     try:
+        deadline = time.monotonic() + 120
         while not address_file.is_file():
+            if time.monotonic() > deadline or processes[0].poll() is not None:
+                raise RuntimeError("dask scheduler did not start")
             time.sleep(0.2)
         address = json.loads(address_file.read_text())["address"]
         for i in range(2):
             processes.append(subprocess.Popen(
                 [sys.executable, "-m", "dask", "worker", address, "--nthreads", "1",
                  "--no-dashboard", "--name", f"w{i}"], **quiet))
-        time.sleep(3.0)  # both workers registered
         return _sweep(n, t_final, out / "cases", None, address)
     finally:
         for process in reversed(processes):
