@@ -27,7 +27,7 @@ with the prefix ``model.``, a model value (``model.terrain.mu_y=0.6``); the valu
 TOML value (``0.6``, ``[1, 2]``, ``"text"``), and as a plain string if it is not one.
 
 ``sweep`` runs the scenario's run kind once per case of its ``[sweep]`` table and the
-``--grid``/``--values``/``--sample`` options (:mod:`chs_ocp.sweep.spec`), each case in its own
+``--grid``/``--values``/``--sample`` options (:mod:`chs_ocp.runs.sweep_table`), each case in its own
 directory ``cases/<key>/`` under ``--out`` (default ``results/<name>_sweep/``), on a local Dask
 cluster or the scheduler at ``--scheduler`` (:mod:`chs_ocp.sweep.engine`), and writes
 ``table.csv``, ``table.parquet`` and the maps; run again, it runs only the cases not finished

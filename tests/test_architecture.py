@@ -23,8 +23,9 @@ LAYERS = {
     "mpc": 5,
     "viz": 6,
     "runs": 7,
-    "cli": 8,
-    "__init__": 9,
+    "sweep": 8,
+    "cli": 9,
+    "__init__": 10,
 }
 """Rank of each subpackage (and of ``cli.py`` and the package's ``__init__``): a module may
 import from its own subpackage or from a lower rank only (``ocp`` and ``mpc`` are peers and

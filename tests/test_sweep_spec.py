@@ -1,4 +1,4 @@
-"""The cases of a sweep (chs_ocp.sweep.spec, chs_ocp.sweep.cases): axes, draws, seeds, keys,
+"""The cases of a sweep (chs_ocp.runs.sweep_table, chs_ocp.sweep.cases): axes, draws, seeds, keys,
 and the one-line errors of bad sweep input. No run here (tests/test_sweep.py runs them)."""
 
 from __future__ import annotations
@@ -13,9 +13,7 @@ from scipy import stats
 from chs_ocp.cli import main, parse_set
 from chs_ocp.config.errors import InputFileError
 from chs_ocp.runs.scenario import ScenarioError, load_scenario
-from chs_ocp.sweep.cases import prepare_cases, toml_literal
-from chs_ocp.sweep.execute import flat_metrics
-from chs_ocp.sweep.spec import (
+from chs_ocp.runs.sweep_table import (
     Distribution,
     GridAxis,
     SweepError,
@@ -28,6 +26,8 @@ from chs_ocp.sweep.spec import (
     parse_grid,
     parse_values,
 )
+from chs_ocp.sweep.cases import prepare_cases, toml_literal
+from chs_ocp.sweep.execute import flat_metrics
 from chs_ocp.sweep.table import SweepResult
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"

@@ -99,8 +99,8 @@ from chs_ocp.runs.scenario_tables import (
     SimulateSpec,
     build_path,
 )
+from chs_ocp.runs.sweep_table import SweepTable
 from chs_ocp.sim.simulate import time_grid
-from chs_ocp.sweep.spec import SweepTable
 
 __all__ = ["RunKind", "Scenario", "ScenarioError", "load_scenario"]
 
@@ -156,7 +156,7 @@ class Scenario:
         The ``[ocp]`` table (read by ``chs_ocp.runs.ocp``).
     mpc : chs_ocp.mpc.table.MpcTable or None
         The ``[mpc]`` table (read by ``chs_ocp.runs.mpc``).
-    sweep : chs_ocp.sweep.spec.SweepTable or None
+    sweep : chs_ocp.runs.sweep_table.SweepTable or None
         The ``[sweep]`` table (read by ``chs-ocp sweep``; a single run ignores it).
     file_model_overrides : dict of str to object
         The ``[model_overrides]`` of the file alone, without the ``model.`` ``--set`` keys:

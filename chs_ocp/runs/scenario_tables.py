@@ -45,8 +45,8 @@ from chs_ocp.mine.path import Straight, Turn, place_train
 from chs_ocp.mpc.table import MpcTable
 from chs_ocp.ocp.options import OcpOptions
 from chs_ocp.physics.model import Model
+from chs_ocp.runs.sweep_table import SweepTable
 from chs_ocp.sim.simulate import DEFAULT_DT, Method
-from chs_ocp.sweep.spec import SweepTable
 
 __all__ = [
     "MAX_STEPS",

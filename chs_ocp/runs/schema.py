@@ -3,7 +3,7 @@
 Every file kind of :data:`FILE_KINDS` (``model``: :class:`chs_ocp.config.model_file.ModelFile`;
 ``terrain``: a terrain preset, :class:`chs_ocp.config.model_file.TerrainPreset`; ``scenario``:
 :class:`chs_ocp.runs.scenario_tables.ScenarioFile`; ``sweep``: a sweep file,
-:class:`chs_ocp.sweep.spec.SweepFile`) has
+:class:`chs_ocp.runs.sweep_table.SweepFile`) has
 
 - a JSON Schema (draft 2020-12, :func:`json_schema`; ``chs-ocp schema KIND``) for editors: the
   repository ships it as ``schemas/<kind>.schema.json`` and every shipped TOML file names it
@@ -40,7 +40,7 @@ from pydantic import BaseModel
 
 from chs_ocp.config.model_file import ModelFile, TerrainPreset
 from chs_ocp.runs.scenario_tables import ScenarioFile
-from chs_ocp.sweep.spec import SweepFile
+from chs_ocp.runs.sweep_table import SweepFile
 
 __all__ = ["DOCS", "DRAFT", "FILE_KINDS", "FileKind", "generated_files", "json_schema",
            "key_tables", "schema_file", "schema_text", "with_key_tables"]

@@ -30,7 +30,8 @@ from chs_ocp.runs.dispatch import validate_tables
 from chs_ocp.runs.inputs import MODEL_FILE, effective_inputs
 from chs_ocp.runs.scenario import Scenario, load_scenario
 from chs_ocp.runs.scenario_tables import ScenarioFile
-from chs_ocp.sweep.spec import Case, SweepError, SweepSpec
+from chs_ocp.runs.sweep_table import Case, SweepError, SweepSpec
+from chs_ocp.sim.results import software_versions
 
 __all__ = ["CASES_DIR", "CaseTask", "SweepError", "case_label", "package_version",
            "prepare_cases", "toml_literal"]
@@ -44,9 +45,7 @@ SEED_KEY = "mpc.noise.seed"
 
 def package_version() -> str:
     """The installed chs-ocp version (part of every case's key)."""
-    import chs_ocp
-
-    return chs_ocp.__version__
+    return software_versions().get("chs_ocp", "0+unknown")
 
 
 def toml_literal(value: Any) -> str:

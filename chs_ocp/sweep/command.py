@@ -14,10 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from chs_ocp.runs.scenario import load_scenario
+from chs_ocp.runs.sweep_table import SweepSpec, SweepSpecError, is_sweep_file, load_sweep_file
 from chs_ocp.sweep.engine import run_sweep
 from chs_ocp.sweep.execute import FINISHED
 from chs_ocp.sweep.progress import ProgressBar
-from chs_ocp.sweep.spec import SweepSpec, SweepSpecError, is_sweep_file, load_sweep_file
 from chs_ocp.sweep.table import CSV_FILE, SweepResult, load_sweep
 from chs_ocp.viz.sweep import SWEEP_METRICS
 

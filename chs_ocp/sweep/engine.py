@@ -33,6 +33,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from chs_ocp.runs.sweep_table import SweepSpec
 from chs_ocp.sim.results import atomic_write_json, software_versions
 from chs_ocp.sweep.cases import CaseTask, SweepError, package_version, prepare_cases
 from chs_ocp.sweep.execute import (
@@ -43,7 +44,6 @@ from chs_ocp.sweep.execute import (
     running_cases,
     stop_cases,
 )
-from chs_ocp.sweep.spec import SweepSpec
 from chs_ocp.sweep.table import SWEEP_FILE, SweepResult
 
 __all__ = ["SweepProgress", "connect", "run_sweep", "unfinished"]
@@ -285,7 +285,7 @@ def _gather(client: Any, todo: list[CaseTask], records: dict[int, dict[str, Any]
                 progress.update(counts["done"], counts["failed"], _running(client, sweep))
     except KeyboardInterrupt:
         say("stopping: the running cases save what they computed")
-        _stop(client, sweep, futures, same, records, counts)
+        _stop(client, sweep, futures, same, records, counts, say)
         raise
 
 
@@ -305,16 +305,25 @@ def _store(future: Any, group: list[CaseTask], records: dict[int, dict[str, Any]
 
 
 def _stop(client: Any, sweep: str, futures: dict[Any, str], same: dict[str, list[CaseTask]],
-          records: dict[int, dict[str, Any]], counts: dict[str, int]) -> None:
+          records: dict[int, dict[str, Any]], counts: dict[str, int],
+          say: Callable[[str], None]) -> None:
     """Stop the sweep on every worker (its runs save what they computed, its cases not
     started are not started) and collect the records that come back."""
     from dask.distributed import wait
 
-    with contextlib.suppress(Exception):
-        client.run(stop_cases, sweep, on_error="ignore")
     pending = [f for f in futures if not f.done()]
-    with contextlib.suppress(TimeoutError):
-        wait(pending, timeout=STOP_WAIT_S)
+    try:
+        stopped = client.run(stop_cases, sweep, on_error="return")
+    except Exception as exc:  # the workers cannot be reached: closing the cluster ends them
+        say(f"could not reach the workers to stop the cases ({type(exc).__name__}: {exc}); "
+            "their runs end with the workers")
+        stopped = {}
+    failed = {w: r for w, r in stopped.items() if isinstance(r, BaseException)}
+    if failed:
+        say(f"{len(failed)} worker(s) did not take the stop: {next(iter(failed.values()))}")
+    if stopped and not failed:
+        with contextlib.suppress(TimeoutError):
+            wait(pending, timeout=STOP_WAIT_S)
     for future in futures:
         if future.done() and same[futures[future]][0].case.index not in records:
             _store(future, same[futures[future]], records, counts)

@@ -315,7 +315,7 @@ def _sweep_keys(mapping: Mapping[str, Any]) -> Mapping[str, Any]:
 class SweepTable(BaseModel):
     """What ``chs-ocp sweep`` varies: grid axes, listed values and sampled keys, each a dotted
     scenario key as for ``--set`` (``model.*`` for model keys); the cases are every grid point
-    with every draw (:mod:`chs_ocp.sweep.spec`)."""
+    with every draw (:mod:`chs_ocp.runs.sweep_table`)."""
 
     model_config = ConfigDict(**TABLE_CONFIG, frozen=True)
 
