@@ -30,10 +30,10 @@ from typing import Any
 import common
 
 from chs_ocp.runs.scenario import load_scenario
+from chs_ocp.runs.sweep_table import SweepSpec
 from chs_ocp.sim.results import load_result
 from chs_ocp.sweep.engine import run_sweep
 from chs_ocp.sweep.execute import FINISHED
-from chs_ocp.sweep.spec import SweepSpec
 
 SCENARIO = common.REPO_ROOT / "problems" / "crosscut_turn_10m.toml"
 COLUMNS = (

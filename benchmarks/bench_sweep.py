@@ -31,8 +31,8 @@ import common
 
 from chs_ocp.runs.dispatch import run_scenario
 from chs_ocp.runs.scenario import load_scenario
+from chs_ocp.runs.sweep_table import SweepSpec
 from chs_ocp.sweep import engine
-from chs_ocp.sweep.spec import SweepSpec
 
 SCENARIO = common.REPO_ROOT / "problems" / "mbc_turn.toml"
 COLUMNS = (
