@@ -11,7 +11,6 @@ scenario files is generated from :class:`ScenarioFile` (``chs-ocp schema scenari
 from __future__ import annotations
 
 import math
-import re
 from enum import StrEnum
 from typing import Annotated, Any, Literal
 
@@ -45,7 +44,7 @@ from chs_ocp.mine.path import Straight, Turn, place_train
 from chs_ocp.mpc.table import MpcTable
 from chs_ocp.ocp.options import OcpOptions
 from chs_ocp.physics.model import Model
-from chs_ocp.runs.sweep_table import SweepTable
+from chs_ocp.runs.sweep_table import SweepTable, plain_name
 from chs_ocp.sim.simulate import DEFAULT_DT, Method
 
 __all__ = [
@@ -67,7 +66,6 @@ MAX_STEPS = 1_000_000
 """Most output intervals of a simulation (``t_final / dt``): a limit on memory and time."""
 
 _CONFIG = ConfigDict(**TABLE_CONFIG, frozen=True)
-_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 _SPEED_LIMIT = 5.0  # [m/s] track speeds and path speeds of a crawler train (18 km/h)
 _LENGTH = 1e5  # [m] positions and distances in a mine panel (100 km)
 
@@ -362,13 +360,7 @@ class ScenarioFile(BaseModel):
     sweep: SweepTable | None = table("what `chs-ocp sweep` varies (other runs ignore it)",
                                      default=None)
 
-    @field_validator("name")
-    @classmethod
-    def _plain_name(cls, name: str) -> str:
-        if not _NAME.fullmatch(name):
-            raise ValueError(f"must be a plain name (letters, digits, '_', '-', '.'), got "
-                             f"{name!r}")
-        return name
+    _plain_name = field_validator("name")(plain_name)
 
     @model_validator(mode="after")
     def _tables_the_run_needs(self) -> ScenarioFile:

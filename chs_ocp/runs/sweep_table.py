@@ -62,7 +62,7 @@ import math
 import os
 import re
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -96,6 +96,7 @@ __all__ = [
     "parse_distribution",
     "parse_grid",
     "parse_values",
+    "plain_name",
 ]
 
 MAX_CASES = 100_000
@@ -306,10 +307,11 @@ class GridAxis(BaseModel):
         return [round(float(v), 12) for v in np.linspace(self.start, self.stop, self.n)]
 
 
-def _sweep_keys(mapping: Mapping[str, Any]) -> Mapping[str, Any]:
-    for key in mapping:
+def _check_keys(keys: Iterable[str]) -> None:
+    """Every key a dotted scenario key (:func:`check_key`; its ``SweepSpecError`` is a
+    ``ValueError``, which a validator of the declarations below reports with the field)."""
+    for key in keys:
         check_key(key)
-    return mapping
 
 
 class SweepTable(BaseModel):
@@ -338,18 +340,13 @@ class SweepTable(BaseModel):
     @field_validator("grid", "sample", "link")
     @classmethod
     def _keys(cls, mapping: dict[str, Any]) -> dict[str, Any]:
-        try:
-            return dict(_sweep_keys(mapping))
-        except SweepSpecError as exc:
-            raise ValueError(str(exc)) from None
+        _check_keys(mapping)
+        return mapping
 
     @field_validator("values")
     @classmethod
     def _lists(cls, mapping: dict[str, list[Any]]) -> dict[str, list[Any]]:
-        try:
-            _sweep_keys(mapping)
-        except SweepSpecError as exc:
-            raise ValueError(str(exc)) from None
+        _check_keys(mapping)
         for key, values in mapping.items():
             if not values:
                 raise ValueError(f"sweep key {key!r}: no values")
@@ -359,10 +356,7 @@ class SweepTable(BaseModel):
     @classmethod
     def _distributions(cls, mapping: dict[str, str]) -> dict[str, str]:
         for key, text in mapping.items():
-            try:
-                parse_distribution(text, key)
-            except SweepSpecError as exc:
-                raise ValueError(str(exc)) from None
+            parse_distribution(text, key)
         return mapping
 
     @field_validator("cases")
@@ -372,7 +366,7 @@ class SweepTable(BaseModel):
             if not case:
                 raise ValueError(f"case {i + 1} has no keys")
             try:
-                _sweep_keys(case)
+                _check_keys(case)
             except SweepSpecError as exc:
                 raise ValueError(f"case {i + 1}: {exc}") from None
         return listed
@@ -380,11 +374,7 @@ class SweepTable(BaseModel):
     @field_validator("link")
     @classmethod
     def _linked_to_keys(cls, mapping: dict[str, str]) -> dict[str, str]:
-        for source in mapping.values():
-            try:
-                check_key(source)
-            except SweepSpecError as exc:
-                raise ValueError(str(exc)) from None
+        _check_keys(mapping.values())
         return mapping
 
     @model_validator(mode="after")
@@ -399,6 +389,15 @@ class SweepTable(BaseModel):
                     raise RuleError(f"{other}.{twice[0]}", f"also in [sweep.{name}]: a key "
                                     "is swept once")
         return self
+
+
+def plain_name(cls: type, name: str) -> str:
+    """Validator of a file's ``name``: letters, digits, ``_``, ``-``, ``.`` (a directory
+    name under ``results/``); the scenario file's and the sweep file's."""
+    if not _NAME.fullmatch(name):
+        raise ValueError(f"must be a plain name (letters, digits, '_', '-', '.'), got "
+                         f"{name!r}")
+    return name
 
 
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
@@ -417,21 +416,13 @@ class SweepFile(BaseModel):
                                 default_factory=dict)
     sweep: SweepTable = table("what varies")
 
-    @field_validator("name")
-    @classmethod
-    def _plain_name(cls, name: str) -> str:
-        if not _NAME.fullmatch(name):
-            raise ValueError(f"must be a plain name (letters, digits, '_', '-', '.'), got "
-                             f"{name!r}")
-        return name
+    _plain_name = field_validator("name")(plain_name)
 
     @field_validator("set")
     @classmethod
     def _set_keys(cls, mapping: dict[str, Any]) -> dict[str, Any]:
-        try:
-            return dict(_sweep_keys(mapping))
-        except SweepSpecError as exc:
-            raise ValueError(str(exc)) from None
+        _check_keys(mapping)
+        return mapping
 
 
 def is_sweep_file(path: str | os.PathLike) -> bool:
