@@ -5,6 +5,7 @@ during the simulation and while the figures are written."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -13,12 +14,44 @@ from pathlib import Path
 
 import pytest
 
+from chs_ocp.sim.interrupt import interruptible, stop_signals
 from chs_ocp.sim.results import load_result
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 SHORT = PROBLEMS / "mbc_turn.toml"
 
 pytestmark = pytest.mark.timeout(300)
+
+
+def _swallowing_solver(signum: int) -> None:
+    """What CVODES does when its right-hand side fails: the KeyboardInterrupt of a stop signal
+    is caught inside and the call succeeds."""
+    try:
+        os.kill(os.getpid(), signum)
+        time.sleep(0.5)  # the handler runs here
+    except KeyboardInterrupt:
+        pass
+
+
+def _reporting_solver(signum: int) -> None:
+    """What IPOPT does: the interruption comes back as a solver error."""
+    try:
+        _swallowing_solver(signum)
+    finally:
+        raise RuntimeError("Error in Function::call for 'solver' [IpoptInterface]")
+
+
+@pytest.mark.parametrize("solver", [_swallowing_solver, _reporting_solver])
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_signal_inside_a_casadi_call_is_an_interrupt(solver, signum):
+    """Whether the call swallowed the signal or reported it as a failure, the block ends with
+    KeyboardInterrupt; an error without a signal passes unchanged."""
+    with stop_signals(), pytest.raises(KeyboardInterrupt):
+        with interruptible():
+            solver(signum)
+    with stop_signals(), pytest.raises(RuntimeError, match="IpoptInterface"):
+        with interruptible():
+            raise RuntimeError("Error in Function::call for 'solver' [IpoptInterface]")
 
 
 def _run_until(out: Path, line_start: str, *sets: str, scenario: Path = SHORT,

@@ -67,7 +67,7 @@ from chs_ocp.mpc.reference import PathReference, Reference
 from chs_ocp.mpc.separation import obstacle, separating_planes
 from chs_ocp.physics.model import Model
 from chs_ocp.sim.codegen import CompileError, compiled_nlpsol
-from chs_ocp.sim.interrupt import InterruptWatch
+from chs_ocp.sim.interrupt import interruptible
 
 __all__ = [
     "FIRST_PLAN_SOLVES",
@@ -269,15 +269,9 @@ class NMPC:
                     else FIRST_PLAN_SOLVES)
         iterations = 0
         for _ in range(attempts):
-            with InterruptWatch() as interrupt:
-                try:
-                    sol = layout.solver(x0, p, layout.lbx, layout.ubx, layout.lbg, layout.ubg,
-                                        lam_x0, lam_g0)
-                except RuntimeError:
-                    if not interrupt.seen:
-                        raise
-            if interrupt.seen:  # Ctrl-C inside the solver: stop the run, not a fallback
-                raise KeyboardInterrupt
+            with interruptible():  # Ctrl-C inside the solver: stop the run, not a fallback
+                sol = layout.solver(x0, p, layout.lbx, layout.ubx, layout.lbg, layout.ubg,
+                                    lam_x0, lam_g0)
             stats = layout.solver.stats()
             iterations += int(stats.get("iter_count", 0))
             ok = accepted(self.options, stats, sol, layout)

@@ -1,8 +1,11 @@
 """Ctrl-C and SIGTERM: a run stops the same way on either, and keeps what it computed.
 
-CasADi catches the ``KeyboardInterrupt`` of a SIGINT inside an integrator or an NLP solver and
-reports a failure (``RuntimeError``); the simulator and the NMPC controller use
-:class:`InterruptWatch` to stop the run instead of treating the interruption as a failed step.
+CasADi catches the ``KeyboardInterrupt`` of a SIGINT inside an integrator or an NLP solver:
+it reports a failure (``RuntimeError``), or, where the solver treats a failed evaluation as
+recoverable (CVODES retrying a right-hand side with a smaller step), nothing at all and the
+call succeeds. The simulator and the NMPC controller call CasADi inside :func:`interruptible`,
+which notes the signal (:class:`InterruptWatch`) and stops the run in both cases instead of
+treating the interruption as a failed step or missing it.
 
 Batch schedulers (Slurm, PBS, Kubernetes, a Dask nanny) stop work with SIGTERM, whose default
 action ends the process at once: nothing computed is written and temporary files stay.

@@ -53,13 +53,12 @@ from chs_ocp.sim.integrators import (
     short_error,
     spectral_radius,
 )
-from chs_ocp.sim.interrupt import InterruptWatch
+from chs_ocp.sim.interrupt import interruptible
 from chs_ocp.sim.results import Result
 
 __all__ = [
     "DEFAULT_DT",
     "Controls",
-    "InterruptWatch",
     "Method",
     "SimOptions",
     "simulate",
@@ -180,7 +179,6 @@ def simulate(
                              stiff=not getattr(model, "relaxed", False))
     build_time = time.perf_counter() - tic
     wall_start += build_time  # building (and compiling) is not part of the time loop
-    interrupt = InterruptWatch()
     try:
         for k in range(n_steps):
             t0, t1 = float(grid[k]), float(grid[k + 1])
@@ -197,11 +195,11 @@ def simulate(
                 break
             tic = time.perf_counter()
             try:
-                with interrupt:
+                # a stop signal inside the integrator is a KeyboardInterrupt, whether CasADi
+                # reports it as a failure or (CVODES retrying a failed right-hand side) not
+                with interruptible():
                     xf = integ(x0=xs[-1], u=u, p=t1 - t0)["xf"]
             except RuntimeError as err:
-                if interrupt.seen:  # Ctrl-C inside the integrator: CasADi reports a failure
-                    raise KeyboardInterrupt from err
                 stop_reason, solver_error = "solver_failure", str(err)
                 message = (
                     f"{meth.value} failed on the interval [{t0:.6g}, {t1:.6g}] s: "
