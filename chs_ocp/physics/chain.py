@@ -102,20 +102,24 @@ def build_chain(params: ModelParams, options: ChainOptions | None = None) -> Cha
     -------
     ChainFunctions
         ``dynamics``, ``outputs``, ``system``, ``reach``, ``extra_rates``,
-        ``friction_system`` and ``dollies``.
+        ``friction_system`` and ``dollies``. With ``options.free_floor``, ``dynamics``,
+        ``outputs``, ``system``, ``extra_rates`` and ``friction_system`` take a last input
+        ``floor``: the values of those floor keys.
     """
     options = options or ChainOptions()
     chain = ChainSystem(params, options)
     w, residual = chain.solve(options.dolly_iterations)
     x, u = chain.x, chain.u
-    dynamics = ca.Function("dynamics", [x, u], [chain.xdot(w)], ["x", "u"], ["xdot"])
+    # the free floor parameters, a last input of every function that depends on them
+    floor, floor_name = ([chain.floor], ["floor"]) if options.free_floor else ([], [])
+    dynamics = ca.Function("dynamics", [x, u, *floor], [chain.xdot(w)], ["x", "u", *floor_name],
+                           ["xdot"])
     names = output_names(params.n_mbc, params.tail)
-    outputs = ca.Function(
-        "outputs", [x, u], chain.output_values(w, residual), ["x", "u"], list(names)
-    )
+    outputs = ca.Function("outputs", [x, u, *floor], chain.output_values(w, residual),
+                          ["x", "u", *floor_name], list(names))
     a, b = chain.system(chain.s, chain.r)
-    system = ca.Function("system", [x, u, chain.s, chain.r], [a, b],
-                         ["x", "u", "s", "r"], ["A", "b"])
+    system = ca.Function("system", [x, u, chain.s, chain.r, *floor], [a, b],
+                         ["x", "u", "s", "r", *floor_name], ["A", "b"])
     reach = ca.Function(
         "reach",
         [x],
@@ -125,13 +129,13 @@ def build_chain(params: ModelParams, options: ChainOptions | None = None) -> Cha
         ["reach", "e_D"],
     )
     rates = chain.extra_rates(chain.bristles(chain.r)[1]) if chain.relaxed else []
-    extra_rates = ca.Function("extra_rates", [x, u, chain.r], [ca.vertcat(*rates)],
-                              ["x", "u", "r"], ["rates"])
+    extra_rates = ca.Function("extra_rates", [x, u, chain.r, *floor], [ca.vertcat(*rates)],
+                              ["x", "u", "r", *floor_name], ["rates"])
     forces = ca.SX.sym("f", chain.n_links)
     a_f, b_f = (chain.system(ca.DM.zeros(chain.n_links), chain.r, forces) if chain.relaxed
                 else (ca.SX(a.shape[0], a.shape[1]), ca.SX(b.shape[0], 1)))  # seed: not defined
-    friction_system = ca.Function("friction_system", [x, u, chain.r, forces], [a_f, b_f],
-                                  ["x", "u", "r", "f"], ["A", "b"])
+    friction_system = ca.Function("friction_system", [x, u, chain.r, forces, *floor],
+                                  [a_f, b_f], ["x", "u", "r", "f", *floor_name], ["A", "b"])
     dollies = ca.Function("dollies", [x], [ca.vertcat(*[lk["v_D"] for lk in chain.links]),
                                            ca.vertcat(*[lk["mu"] for lk in chain.links])],
                           ["x"], ["v_D", "mu_D"])

@@ -45,7 +45,13 @@ from chs_ocp.physics.relaxed import (
     relaxation_length,
     slip_rate,
 )
-from chs_ocp.physics.terrain import TRACK_FORCE_OUTPUTS, TractionMethod, pressure, track_forces
+from chs_ocp.physics.terrain import (
+    TRACK_FORCE_OUTPUTS,
+    TractionMethod,
+    check_free,
+    pressure,
+    track_forces,
+)
 
 __all__ = ["ChainOptions", "ChainSystem"]
 
@@ -69,6 +75,10 @@ class ChainOptions:
         Pose ``(X, Y, heading)`` [m, m, rad] of the fixed belt-tailpiece rail of a
         ``tail = true`` model: the tail dolly rides on it like a dolly on an MBC standing at
         that pose (``e_D`` measured along the rail from this point, same travel limits).
+    free_floor : tuple of str
+        Floor keys (:data:`chs_ocp.physics.terrain.FLOOR_KEYS`) left free: every function of
+        the chain that depends on them takes a last input ``floor`` (their values, in this
+        order, units of ``[terrain]``) instead of reading the model file's values.
     """
 
     exact: bool = False
@@ -76,8 +86,10 @@ class ChainOptions:
     gauss_nodes: int = 16
     dolly_iterations: int = 3
     tail_rail: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    free_floor: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "free_floor", check_free(self.free_floor))
         if self.traction not in ("closed_form", "gauss"):
             raise ValueError(f"traction must be 'closed_form' or 'gauss', got {self.traction!r}")
         if self.gauss_nodes < 2:
@@ -127,6 +139,8 @@ class ChainSystem:
         self.extra = ca.SX.sym("xe", n_extra_states(params) if self.relaxed else 0)
         self.x = ca.vertcat(self.plant, self.extra)  # the state: plant, then extra states
         self.u = ca.SX.sym("u", 2 * n)
+        self.free_floor = options.free_floor
+        self.floor = ca.SX.sym("floor", len(options.free_floor))
         self.s = ca.SX.sym("s", self.n_links)
         self.r = ca.SX.sym("r", self.n_links)
         self.poses = [self.plant[6 * j : 6 * j + 3] for j in range(n)]
@@ -171,12 +185,14 @@ class ChainSystem:
         e_d = self.links[j - 1]["e_D"] if j > 0 else None
         sigma = pressure(m, m.mass * GRAVITY, pin_loads(p, j, e_d)).as_list()
         fn = track_forces(p.terrain, m, self.eps_v, options.traction, options.gauss_nodes,
-                          self.relaxed)
+                          self.relaxed, self.free_floor)
         inputs = [self.nus[j], self.u[2 * j : 2 * j + 2], ca.vertcat(*sigma)]
         if self.relaxed:
             rates = self.slip_rates(j)
             slips = self.extra[2 * j : 2 * j + 2] + p.formulation.slip_damping_time * rates
             inputs += [slips, self.extra[2 * (n + j) : 2 * (n + j) + 2]]
+        if self.free_floor:
+            inputs.append(self.floor)
         return dict(zip(TRACK_FORCE_OUTPUTS, fn(*inputs), strict=True))
 
     def slip_rates(self, j: int):

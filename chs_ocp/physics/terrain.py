@@ -29,6 +29,10 @@ TractionMethod = Literal["closed_form", "gauss"]
 _SERIES_Z = 1.0
 _SERIES_TERMS = 18
 
+FLOOR_KEYS = ("cohesion", "friction_angle_deg", "shear_modulus", "mu_x", "mu_y")
+"""The floor keys of ``[terrain]`` the track forces read: the parameters that may be left
+free (:func:`track_forces` ``free``), e.g. for their estimation from a logged run."""
+
 TRACK_FORCE_OUTPUTS = (
     "F_R", "F_L", "R_R", "R_L", "F_lat", "M_r", "slip_R", "slip_L", "d", "R_t", "V_R", "V_L",
 )
@@ -63,6 +67,50 @@ class Pressure:
             self.sigma0_L + self.sigma1_L * h,
             self.sigma0_L - self.sigma1_L * h,
         )
+
+
+@dataclass(frozen=True)
+class Floor:
+    """The floor values the track forces read (:data:`FLOOR_KEYS`), numbers or CasADi
+    symbols; units as in :class:`chs_ocp.config.params.TerrainParams`."""
+
+    cohesion: object
+    friction_angle_deg: object
+    shear_modulus: object
+    mu_x: object
+    mu_y: object
+
+    @property
+    def friction_angle(self):
+        """phi [rad]."""
+        return self.friction_angle_deg * (math.pi / 180.0)
+
+    @classmethod
+    def of(cls, terrain: TerrainParams, free: Sequence[str] = (), values=None) -> Floor:
+        """The floor of ``terrain`` with the keys ``free`` (of :data:`FLOOR_KEYS`) taken from
+        ``values`` (a CasADi vector of ``len(free)``, in that order) instead."""
+        floor = {key: getattr(terrain, key) for key in FLOOR_KEYS}
+        for k, key in enumerate(check_free(free)):
+            floor[key] = values[k]
+        return cls(**floor)
+
+
+def check_free(free: Sequence[str]) -> tuple[str, ...]:
+    """``free`` as a tuple, checked: floor keys (:data:`FLOOR_KEYS`), each once.
+
+    Raises
+    ------
+    ValueError
+        Naming the key that is not a floor key, or is given twice.
+    """
+    free = tuple(free)
+    for key in free:
+        if key not in FLOOR_KEYS:
+            raise ValueError(f"{key!r} is not a floor key: expected one of "
+                             f"{', '.join(FLOOR_KEYS)}")
+    if len(set(free)) != len(free):
+        raise ValueError(f"a floor key is given twice in {', '.join(free)}")
+    return free
 
 
 def pressure(mbc: MBCParams, weight, vertical_loads: Sequence[tuple[object, object]] = ()):
@@ -155,7 +203,7 @@ def tractive_effort(
 
     Parameters
     ----------
-    terrain, mbc : TerrainParams, MBCParams
+    terrain, mbc : TerrainParams or Floor, MBCParams
         Soil (c, phi, K) and track (l, w).
     sigma0, sigma1 : casadi.SX
         Track pressure at the centre [Pa] and slope [Pa/m].
@@ -193,7 +241,8 @@ def tractive_effort(
     with the factor ``V_t - V`` (instead of ``sign(V_t - V)``) keeps F smooth through zero slip.
     """
     length, width = mbc.track_length, mbc.track_width
-    tan_phi = math.tan(terrain.friction_angle)
+    phi = terrain.friction_angle
+    tan_phi = ca.tan(phi) if isinstance(phi, ca.SX) else math.tan(phi)
     a = terrain.cohesion + sigma0 * tan_phi
     b = sigma1 * tan_phi
     if slip is None:
@@ -235,6 +284,7 @@ def track_forces(
     method: TractionMethod = "closed_form",
     gauss_nodes: int = 16,
     relaxed: bool = False,
+    free: Sequence[str] = (),
 ) -> ca.Function:
     """Build the track-terrain forces of one MBC as a named ``casadi.Function``.
 
@@ -251,6 +301,10 @@ def track_forces(
         [s_R, s_L]`` (the slip states, used by the traction instead of the quasi-static slip)
         and ``lateral = [v_yf, omega_f]`` (the sliding velocities behind the lateral
         compliance, used by ``F_lat`` and ``M_r`` instead of ``v_y, omega``).
+    free : sequence of str
+        Floor keys (:data:`FLOOR_KEYS`) read from a last input ``floor`` (``len(free)``, in
+        this order, units of ``[terrain]``) instead of ``terrain``: the same forces as
+        functions of those parameters.
 
     Returns
     -------
@@ -277,6 +331,9 @@ def track_forces(
     reproduces the piecewise form of the seed with the clamp ``-l/2 <= d <= l/2`` and covers
     ``omega = 0``; see :func:`chs_ocp.physics.smooth.sign_moments`.
     """
+    free = check_free(free)
+    values = ca.SX.sym("floor", len(free))
+    terrain = Floor.of(terrain, free, values)
     v = ca.SX.sym("v", 3)
     vt = ca.SX.sym("Vt", 2)
     sigma = ca.SX.sym("sigma", 4)
@@ -313,6 +370,8 @@ def track_forces(
     inputs, names = [v, vt, sigma], ["v", "Vt", "sigma"]
     if relaxed:
         inputs, names = [*inputs, slips, lateral], [*names, "slip", "lateral"]
+    if free:
+        inputs, names = [*inputs, values], [*names, "floor"]
     return ca.Function("track_forces", inputs, [out[name] for name in TRACK_FORCE_OUTPUTS],
                        names, list(TRACK_FORCE_OUTPUTS))
 
