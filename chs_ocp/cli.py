@@ -11,6 +11,8 @@
     chs-ocp sweep FILE [--grid K=a:b:n] [--values K=v1,v2] [--sample K=dist(...)] [--samples N]
                   [--seed S] [--scheduler ADDRESS] [--workers N] [--force] [--out DIR]
                                           # the scenario's run over a grid or a sample of keys
+    chs-ocp estimate LOG [--model FILE] [--keys terrain.mu_y,...] [--window A:B] [--out DIR]
+                                          # floor keys fitted to a logged run
     chs-ocp show DIR [--animate]          # summary table of a saved run (or sweep), re-plot
     chs-ocp schema KIND [--out FILE]      # JSON Schema: model | terrain | scenario file
 
@@ -64,6 +66,8 @@ from typing import Any, TextIO
 from chs_ocp.config.errors import InputFileError
 from chs_ocp.config.model_file import SchemaNotice
 from chs_ocp.runs.dispatch import run_scenario
+from chs_ocp.runs.estimate import add_arguments as add_estimate_arguments
+from chs_ocp.runs.estimate import estimate_command
 from chs_ocp.runs.saved import format_value, saved_model, summary_table
 from chs_ocp.runs.scenario import RunKind, load_scenario
 from chs_ocp.runs.schema import FILE_KINDS, schema_text
@@ -295,6 +299,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="override a key of every case (as for run); repeatable")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     add_sweep_arguments(sweep)
+    text = ("fit floor keys of a model file to a logged run: estimate, standard errors, "
+            "what the log identifies, and a model file with the estimated floor")
+    add_estimate_arguments(commands.add_parser("estimate", help=text, description=text))
     text = "summary table of a saved run or sweep; re-plot into DIR"
     show = commands.add_parser("show", help=text, description=text)
     show.add_argument("dir", help="result directory, e.g. results/open_loop_turn")
@@ -326,7 +333,12 @@ def _one_line_notice(message, category, filename, lineno, file=None, line=None) 
     print(f"chs-ocp: {category.__name__}: {message}", file=sys.stderr)
 
 
-_COMMANDS = {"show": _show, "schema": _schema, "sweep": _sweep}
+def _estimate(args: argparse.Namespace) -> int:
+    """``estimate``: floor keys fitted to a log (:mod:`chs_ocp.runs.estimate`)."""
+    return estimate_command(args, lambda text: _note(args, text))
+
+
+_COMMANDS = {"show": _show, "schema": _schema, "sweep": _sweep, "estimate": _estimate}
 """The commands other than the runs (:func:`_run`)."""
 
 

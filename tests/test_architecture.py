@@ -19,6 +19,7 @@ LAYERS = {
     "sim": 2,
     "mine": 3,
     "control": 4,
+    "estimate": 4,
     "ocp": 5,
     "mpc": 5,
     "viz": 6,

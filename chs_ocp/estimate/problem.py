@@ -1,0 +1,451 @@
+"""The floor parameters of a model fitted to a logged run: multiple-shooting least squares.
+
+Unknowns: the model's full state at the shooting nodes (every ``stride``-th sample of the log;
+velocities, slips and the other unmeasured states included) and the chosen floor keys
+``theta``. With ``Phi`` the model's flow over one shooting interval under the logged commands
+(CVODES on the chain of the model file with ``theta`` free, :class:`ChainOptions`
+``free_floor``), the problem is::
+
+    min  1/2 sum_k |(y_k - h(x_k)) / sigma|^2  +  1/2 |(theta - theta_file) / sigma_prior|^2
+    s.t. x_{k+1} = Phi(x_k, u_k, theta),   theta within its plausible range,
+
+with ``y`` the measured poses (and pig angles and dolly positions, which are functions of the
+poses: :func:`chs_ocp.physics.kinematics.link_geometry`). It is solved by IPOPT with the
+Gauss-Newton Hessian of the cost (constrained Gauss-Newton), whose matrix at the solution
+also gives the covariance of the estimate (:mod:`chs_ocp.estimate.report`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from chs_ocp.config.params import SPEED_MAX
+from chs_ocp.estimate.log import RunLog
+from chs_ocp.estimate.options import EstimationOptions, key_range, prior_scale
+from chs_ocp.physics import mbc
+from chs_ocp.physics.kinematics import link_geometry
+from chs_ocp.physics.model import Model
+from chs_ocp.sim.integrators import spectral_radius
+from chs_ocp.sim.interrupt import interruptible
+
+__all__ = ["EstimationProblem", "Fit", "build_problem", "initial_nodes", "solve", "state_bounds"]
+
+_INTEGRATOR_TOL = 1e-8  # as the simulator's default (chs_ocp.sim.simulate)
+_DAMPING = 1e-8  # Levenberg-Marquardt term of the Gauss-Newton matrix (scaled variables):
+# states that the measurements see little of (a lateral filter that saturates) leave it
+# nearly singular; the term shapes the steps only, not the solution (its gradient is exact)
+_ACCEPTABLE = {"acceptable_iter": 5, "acceptable_tol": 1e-2, "acceptable_dual_inf_tol": 1e10,
+               "acceptable_constr_viol_tol": 1e-9, "acceptable_obj_change_tol": 1e-10}
+"""IPOPT's acceptable point: feasible to 1e-9 and the cost unchanged to 1e-10 (relative) over
+five iterations. The Gauss-Newton steps converge linearly on a log with noise (the constraints'
+curvature is left out), and the dual infeasibility reaches the tolerance after the estimate
+has stopped moving."""
+GAUSS_NEWTON_ITERATIONS = 40
+"""Iterations of the Gauss-Newton solve before the exact Hessian takes over (:func:`solve`):
+where it converges, it does in 10-40."""
+RK4_RHO_H = 4.0
+"""RK4 steps per log sample: ``RK4_RHO_H rho h`` (``rho h_step <= 1/4``): the flow's error on a
+noise-free simulated log is then below 1e-5 of the parameters (1e-4 at ``rho h_step = 1/2``)."""
+_START_ACCELERATION = 1.0  # [m/s^2] about what a starting track gives an MBC
+
+
+@dataclass(frozen=True)
+class EstimationProblem:
+    """The built program (:func:`build_problem`).
+
+    Attributes
+    ----------
+    solver : casadi.Function
+        IPOPT on the program with the Gauss-Newton Hessian, variables ``[z_0, ..., z_M,
+        q]``: scaled node states ``x_k = scales * z_k`` and scaled parameters ``theta =
+        prior * q``.
+    exact_solver : callable
+        Builds IPOPT on the program with its exact Hessian (the fallback of :func:`solve`).
+    residuals : casadi.Function
+        ``r(w)``: the weighted residuals (measurements, then the prior rows).
+    constraints : casadi.Function
+        ``g(w)``: the scaled continuity gaps.
+    nodes : numpy.ndarray
+        Indices of the log samples at the nodes, shape (M + 1,).
+    x_scales : numpy.ndarray
+        Scales of the state, shape (nx,).
+    theta_scales : numpy.ndarray
+        Scales of the parameters (their prior standard deviations), shape (p,).
+    theta_file : numpy.ndarray
+        The model file's values of the keys, shape (p,).
+    bounds : numpy.ndarray
+        Plausible range of every key, shape (p, 2).
+    n_measurements : int
+        Number of measurement residuals: the first rows of ``residuals``.
+    n_start : int
+        Then the rows of the start (3N, and 2N for a relaxed model): the first node's body
+        velocities against those of the logged poses, and its lateral filters against its
+        sliding velocities; then the prior rows, if any.
+    channels : tuple of str
+        Name of every measurement residual's channel (e.g. ``"X_1"``), in row order within
+        one node.
+    sigmas : numpy.ndarray
+        The channels' noise standard deviations (m, rad), shape (m,).
+    substeps : int
+        RK4 steps per log sample (``integrator = "rk4"``).
+    interval : casadi.Function
+        ``z_next = interval(z, U, H, q)``: one shooting interval in scaled variables, with the
+        interval's commands ``U`` (2N, stride) and steps ``H`` (stride,) [s].
+    commands : numpy.ndarray
+        ``U`` of every interval side by side, shape (2N, M stride).
+    steps : numpy.ndarray
+        ``H`` of every interval as columns, shape (stride, M).
+    """
+
+    solver: ca.Function
+    exact_solver: Callable[[], ca.Function]
+    residuals: ca.Function
+    constraints: ca.Function
+    nodes: np.ndarray
+    x_scales: np.ndarray
+    theta_scales: np.ndarray
+    theta_file: np.ndarray
+    bounds: np.ndarray
+    n_measurements: int
+    n_start: int
+    channels: tuple[str, ...]
+    sigmas: np.ndarray
+    substeps: int
+    interval: ca.Function
+    commands: np.ndarray
+    steps: np.ndarray
+
+    def first_guess(self, model: Model, log: RunLog) -> np.ndarray:
+        """Node states (M + 1, nx) to start from: :func:`initial_nodes`, with the extra
+        states (slips, filters, bristles) of every node after the first carried over the
+        interval before it on the model file's floor (their fixed point, which
+        :func:`initial_nodes` assumes, is far off while the tracks start or stop), and no
+        slip at the first node."""
+        guess = initial_nodes(model, log, self.nodes)
+        plant, stride = model.n_plant, self.steps.shape[0]
+        first = guess[0, :plant]  # the first node: no slip (tracks at their ground speeds)
+        ground = []
+        for j, params in enumerate(model.params.mbcs):
+            vx, omega = first[6 * j + 3], first[6 * j + 5]
+            ground += [vx + 0.5 * params.tread * omega, vx - 0.5 * params.tread * omega]
+        guess[0] = model.extend(first, np.array(ground))
+        q = self.theta_file / self.theta_scales
+        for k in range(1, guess.shape[0]):
+            z = np.asarray(self.interval(guess[k - 1] / self.x_scales,
+                                         self.commands[:, (k - 1) * stride : k * stride],
+                                         self.steps[:, k - 1], q), dtype=float).ravel()
+            guess[k, plant:] = (z * self.x_scales)[plant:]
+        return guess
+
+    @property
+    def nx(self) -> int:
+        return int(self.x_scales.size)
+
+    @property
+    def n_theta(self) -> int:
+        return int(self.theta_scales.size)
+
+    def split(self, w) -> tuple[np.ndarray, np.ndarray]:
+        """Node states (M + 1, nx) and parameters (p,) of the variable vector ``w``."""
+        w = np.asarray(w, dtype=float).ravel()
+        z = w[: -self.n_theta].reshape(-1, self.nx)
+        return z * self.x_scales, w[-self.n_theta:] * self.theta_scales
+
+    def pack(self, x: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """The variable vector of node states (M + 1, nx) and parameters (p,)."""
+        return np.concatenate([(np.asarray(x) / self.x_scales).ravel(),
+                               np.asarray(theta) / self.theta_scales])
+
+
+@dataclass(frozen=True)
+class Fit:
+    """A solved estimation (:func:`solve`).
+
+    Attributes
+    ----------
+    theta : numpy.ndarray
+        Estimated values of the keys, shape (p,).
+    x : numpy.ndarray
+        Estimated states at the nodes, shape (M + 1, nx).
+    w : numpy.ndarray
+        The solution's variable vector.
+    success : bool
+        Whether IPOPT converged.
+    status : str
+        IPOPT's return status.
+    iterations : int
+        Iterations.
+    wall_time_s : float
+        Build and solve [s].
+    cost : float
+        ``1/2 |r|^2`` at the solution.
+    hessian : str
+        ``"gauss-newton"``, or ``"exact"`` if the Gauss-Newton solve did not converge and the
+        exact Hessian finished it.
+    """
+
+    theta: np.ndarray
+    x: np.ndarray
+    w: np.ndarray
+    success: bool
+    status: str
+    iterations: int
+    wall_time_s: float
+    cost: float
+    hessian: str = "gauss-newton"
+
+
+def _measurements(model: Model, log: RunLog, options: EstimationOptions):
+    """The measurement function ``h(x)`` (SX), its weights and channel names, and the logged
+    values ``y`` (K, m) they are compared with."""
+    n, params = model.n_mbc, model.params
+    x = ca.SX.sym("x", model.nx)
+    rows, sigmas, names, columns = [], [], [], []
+    deg = np.pi / 180.0
+    for j in range(n):
+        for k, s in enumerate(mbc.STATE_NAMES[:3]):
+            rows.append(x[6 * j + k])
+            sigmas.append(options.sigma_heading_deg * deg if k == 2 else options.sigma_position)
+            names.append(f"{s}_{j + 1}")
+            columns.append(log.poses[:, 3 * j + k])
+    links = range(n - 1)
+    geos = [link_geometry(x[6 * j : 6 * j + 3], x[6 * (j + 1) : 6 * (j + 1) + 3],
+                          params.mbcs[j].rear_pin_offset, params.pig.length) for j in links]
+    if options.pig_angles and log.pig_angles is not None:
+        for j in links:
+            rows.append(geos[j]["theta_P"])
+            sigmas.append(options.sigma_pig_angle_deg * deg)
+            names.append(f"theta_P_{j + 1}")
+            columns.append(log.pig_angles[:, j])
+    if options.dollies and log.dollies is not None:
+        for j in links:
+            rows.append(geos[j]["e_D"])
+            sigmas.append(options.sigma_dolly)
+            names.append(f"e_D_{j + 2}")
+            columns.append(log.dollies[:, j])
+    h = ca.Function("measurements", [x], [ca.vertcat(*rows)], ["x"], ["y"])
+    return h, np.array(sigmas), tuple(names), np.column_stack(columns)
+
+
+def _flow(model: Model, options: EstimationOptions, substeps: int) -> ca.Function:
+    """``x+ = step(x, u, p)`` over one log sample: ``dx/ds = h f(x, u, theta)``, ``s in
+    [0, 1]``, ``p = [h, theta]``; CVODES, or ``substeps`` RK4 steps (expanded to SX)."""
+    free = model.with_options(free_floor=options.floor_keys)
+    f = free.dynamics()
+    x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
+    p = ca.SX.sym("p", 1 + len(options.keys))
+    dae = {"x": x, "u": u, "p": p, "ode": p[0] * f(x, u, p[1:])}
+    if options.integrator == "cvodes":
+        return ca.integrator("log_step", "cvodes", dae, 0.0, 1.0,
+                             {"reltol": _INTEGRATOR_TOL, "abstol": _INTEGRATOR_TOL,
+                              "max_num_steps": 100_000, "disable_internal_warnings": True})
+    rk = ca.integrator("log_step", "rk", dae, 0.0, 1.0,
+                       {"number_of_finite_elements": substeps, "simplify": True})
+    return rk.expand()
+
+
+def _start_velocities(model: Model, log: RunLog, first: np.ndarray,
+                      options: EstimationOptions) -> tuple[np.ndarray, np.ndarray]:
+    """The first node's body velocities from the logged poses (second-order differences,
+    :func:`initial_nodes`) and their standard deviations: twice the position noise (or the
+    heading noise times half a track tread) over the first sample interval, plus the change
+    of velocity over one interval at :data:`_START_ACCELERATION` (the differences do not
+    follow a track that starts or stops)."""
+    h = float(log.t[1] - log.t[0])
+    sigma_v = 2.0 * options.sigma_position / h + _START_ACCELERATION * h
+    rows, sigmas = [], []
+    for j, params in enumerate(model.params.mbcs):
+        rows += [6 * j + 3, 6 * j + 4, 6 * j + 5]
+        sigma_w = 2.0 * np.radians(options.sigma_heading_deg) / h
+        sigmas += [sigma_v, sigma_v, max(sigma_w, sigma_v / (0.5 * params.tread))]
+    return first[rows], np.array(sigmas)
+
+
+def rk4_substeps(model: Model, x: np.ndarray, u: np.ndarray, h: float) -> int:
+    """RK4 steps per log sample of ``h`` [s]: ``rho h / n <= 1 / RK4_RHO_H`` with ``rho`` the
+    largest spectral radius of ``df/dx`` (:func:`chs_ocp.sim.integrators.spectral_radius`) at
+    up to twelve of the states ``x`` (n, nx) with their commands ``u`` (n, nu): well inside
+    RK4's stability region (2.8) and accurate on the fast slip and lateral modes."""
+    picks = np.unique(np.linspace(0, len(x) - 1, min(len(x), 12)).astype(int))
+    rho = max(spectral_radius(model.dynamics(), x[k], u[k]) for k in picks)
+    if not np.isfinite(rho):
+        return 8
+    return max(1, math.ceil(RK4_RHO_H * rho * h))
+
+
+def state_bounds(model: Model) -> np.ndarray:
+    """Bounds (nx, 2) of the node states, in SI units: none on the poses; velocities within
+    twice the fastest any input may ask for (:data:`SPEED_MAX`), the extra states within a
+    hundred times their scale (a slip of 10, a filtered sliding velocity of 10 m/s). They
+    keep the unmeasured states of the nodes out of the saturated regions of the smoothed
+    friction laws, where the measurements see nothing of them."""
+    tread = min(m.tread for m in model.params.mbcs)
+    per_mbc = [np.inf] * 3 + [2 * SPEED_MAX, 2 * SPEED_MAX, 4 * SPEED_MAX / tread]
+    extra = 100.0 * model.state_scales()[model.n_plant:]
+    high = np.concatenate([np.tile(per_mbc, model.n_mbc), extra])
+    return np.column_stack([-high, high])
+
+
+def initial_nodes(model: Model, log: RunLog, nodes: np.ndarray) -> np.ndarray:
+    """A first guess of the node states (M + 1, nx): the measured poses, body velocities from
+    their central differences, and the relaxed model's extra states at their fixed point."""
+    t, q = log.t, log.poses
+    rates = np.gradient(q, t, axis=0, edge_order=2)
+    guess = []
+    for k in nodes:
+        plant = []
+        for j in range(model.n_mbc):
+            theta = q[k, 3 * j + 2]
+            c, s = np.cos(theta), np.sin(theta)
+            xd, yd, wd = rates[k, 3 * j : 3 * j + 3]
+            plant += [*q[k, 3 * j : 3 * j + 3], c * xd + s * yd, -s * xd + c * yd, wd]
+        u = log.u[min(k, log.u.shape[0] - 1)]
+        guess.append(model.extend(np.array(plant), u))
+    return np.array(guess)
+
+
+def build_problem(model: Model, log: RunLog, options: EstimationOptions) -> EstimationProblem:
+    """Build the estimation program of ``options.keys`` for the ``log`` (module docstring).
+
+    Parameters
+    ----------
+    model : Model
+        The model of the model file (its floor gives the starting point and the prior).
+    log : RunLog
+        The log, with as many MBCs as the model.
+    options : EstimationOptions
+        Keys, noise levels, stride, prior.
+
+    Raises
+    ------
+    ValueError
+        The log's train is not the model's, or it is shorter than two shooting intervals.
+    """
+    if log.n_mbc != model.n_mbc:
+        raise ValueError(f"{log.source}: the log has {log.n_mbc} MBCs, the model "
+                         f"{model.params.source or model.params.name!r} {model.n_mbc}")
+    stride = options.stride
+    nodes = np.arange(0, log.t.size, stride)
+    if nodes.size < 3:
+        raise ValueError(f"stride = {stride}: the log of {log.t.size} samples gives "
+                         f"{nodes.size} shooting nodes; at least 3 are needed")
+    guess = initial_nodes(model, log, nodes)
+    substeps = rk4_substeps(model, guess, log.u[np.minimum(nodes, log.u.shape[0] - 1)],
+                            float(np.max(np.diff(log.t))))
+    step = _flow(model, options, substeps)
+    nx, nu, p = model.nx, model.nu, len(options.keys)
+    x_scales = model.state_scales()
+    theta_file = np.array([getattr(model.params.terrain, k) for k in options.floor_keys])
+    theta_scales = np.array([prior_scale(k) for k in options.keys])
+
+    # one shooting interval: `stride` steps of the log (MX, so CVODES is called, not inlined)
+    z_in, q_in = ca.MX.sym("z", nx), ca.MX.sym("q", p)
+    u_in, h_in = ca.MX.sym("u", nu, stride), ca.MX.sym("h", stride)
+    theta = q_in * theta_scales
+    state = z_in * x_scales
+    for i in range(stride):
+        state = step(x0=state, u=u_in[:, i], p=ca.vertcat(h_in[i], theta))["xf"]
+    interval = ca.Function("interval", [z_in, u_in, h_in, q_in], [state / x_scales])
+    n_int = nodes.size - 1
+    u_blocks = np.hstack([log.u[nodes[k] : nodes[k] + stride].T for k in range(n_int)])
+    h_blocks = np.column_stack([np.diff(log.t[nodes[k] : nodes[k] + stride + 1])
+                                for k in range(n_int)])  # (stride, M)
+    w = ca.MX.sym("w", (n_int + 1) * nx + p)
+    z = ca.reshape(w[: -p], nx, n_int + 1)
+    q = w[-p:]
+    mapped = interval.map(n_int, "thread", 2)
+    ends = mapped(z[:, :-1], ca.DM(u_blocks), ca.DM(h_blocks), ca.repmat(q, 1, n_int))
+    gaps = ca.vec(z[:, 1:] - ends)
+
+    # the residuals in SX (cheap: poses, and the pig angles / dollies they imply)
+    h, sigmas, channels, y = _measurements(model, log, options)
+    ws = ca.SX.sym("w", w.numel())
+    zs = ca.reshape(ws[: -p], nx, n_int + 1)
+    meas = h.map(n_int + 1)(zs * ca.DM(x_scales))
+    resid = [ca.vec((meas - ca.DM(y[nodes].T)) / ca.DM(sigmas))]
+    # the start: the first node's body velocities near those of the logged poses (without
+    # it, the lateral compliance's fast oscillation lets a sideways start that dies out
+    # between two samples explain a little of the log, a spurious optimum)
+    start, start_sigma = _start_velocities(model, log, guess[0], options)
+    velocity_rows = [6 * j + k for j in range(model.n_mbc) for k in (3, 4, 5)]
+    first = zs[:, 0] * ca.DM(x_scales)
+    resid.append((first[velocity_rows] - ca.DM(start)) / ca.DM(start_sigma))
+    if model.relaxed:  # and its lateral filters near its sliding velocities (time 0.05 s)
+        n = model.n_mbc
+        for j in range(n):
+            filters = first[6 * n + 2 * (n + j) : 6 * n + 2 * (n + j) + 2]
+            resid.append((filters - first[[6 * j + 4, 6 * j + 5]])
+                         / ca.DM(start_sigma[3 * j + 1 : 3 * j + 3]))
+    if options.prior:
+        resid.append(ws[-p:] - ca.DM(theta_file / theta_scales))
+    r = ca.vertcat(*resid)
+    residuals = ca.Function("residuals", [ws], [r], ["w"], ["r"])
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", gaps.numel())
+    jac = ca.jacobian(r, ws)
+    hess = ca.Function("nlp_hess_l", [ws, ca.SX.sym("p", 0), lam_f, lam_g],
+                       [lam_f * ca.triu(ca.mtimes(jac.T, jac) + _DAMPING * ca.DM.eye(w.numel()))],
+                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+    nlp = {"x": w, "f": 0.5 * ca.sumsqr(residuals(w)), "g": gaps}
+    ipopt = {"print_level": 0, "sb": "yes", "tol": options.tol, "max_iter": options.max_iter,
+             "mu_strategy": "adaptive", "nlp_scaling_method": "none", **_ACCEPTABLE}
+    solver = ca.nlpsol("floor_estimate", "ipopt", nlp,
+                       {"hess_lag": hess, "print_time": False,
+                        "ipopt": {**ipopt, "max_iter": min(options.max_iter,
+                                                           GAUSS_NEWTON_ITERATIONS)}})
+
+    def exact() -> ca.Function:
+        return ca.nlpsol("floor_estimate_exact", "ipopt", nlp,
+                         {"print_time": False, "ipopt": ipopt})
+
+    bounds = np.array([key_range(k) for k in options.keys])
+    return EstimationProblem(
+        solver=solver, exact_solver=exact, residuals=residuals,
+        constraints=ca.Function("constraints", [w], [gaps], ["w"], ["g"]),
+        nodes=nodes, x_scales=x_scales, theta_scales=theta_scales, theta_file=theta_file,
+        bounds=bounds, n_measurements=int(sigmas.size * nodes.size),
+        n_start=len(velocity_rows) * (5 if model.relaxed else 3) // 3, channels=channels,
+        sigmas=sigmas, substeps=substeps, interval=interval, commands=u_blocks,
+        steps=h_blocks)
+
+
+def solve(problem: EstimationProblem, model: Model, log: RunLog,
+          theta0: np.ndarray | None = None) -> Fit:
+    """Solve the program from the measured nodes (:func:`initial_nodes`) and ``theta0``
+    (default: the model file's values).
+
+    A stop signal (Ctrl-C, SIGTERM) inside IPOPT is a ``KeyboardInterrupt``.
+    """
+    tic = time.perf_counter()
+    theta0 = problem.theta_file if theta0 is None else np.asarray(theta0, dtype=float)
+    w0 = problem.pack(problem.first_guess(model, log), theta0)
+    n_nodes = problem.nodes.size
+    states = np.tile(state_bounds(model) / problem.x_scales[:, None], (n_nodes, 1))
+    w0[: -problem.n_theta] = np.clip(w0[: -problem.n_theta], states[:, 0], states[:, 1])
+    lbx = np.concatenate([states[:, 0], problem.bounds[:, 0] / problem.theta_scales])
+    ubx = np.concatenate([states[:, 1], problem.bounds[:, 1] / problem.theta_scales])
+    solver, iterations, hessian = problem.solver, 0, "gauss-newton"
+    with interruptible():
+        sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+    stats = solver.stats()
+    iterations += int(stats.get("iter_count", 0))
+    if not stats.get("success", False):
+        # The Gauss-Newton steps leave out the constraints' curvature; where the log starts
+        # on the kink of a smoothed friction law they may cycle. The exact Hessian (with
+        # IPOPT's inertia correction) goes on from where they stopped.
+        solver, hessian = problem.exact_solver(), "exact"
+        with interruptible():
+            sol = solver(x0=sol["x"], lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0,
+                         lam_x0=sol["lam_x"], lam_g0=sol["lam_g"])
+        stats = solver.stats()
+        iterations += int(stats.get("iter_count", 0))
+    w = np.asarray(sol["x"], dtype=float).ravel()
+    x, theta = problem.split(w)
+    return Fit(theta=theta, x=x, w=w, success=bool(stats.get("success", False)),
+               status=str(stats.get("return_status", "unknown")), iterations=iterations,
+               wall_time_s=time.perf_counter() - tic, cost=float(sol["f"]), hessian=hessian)

@@ -1,0 +1,150 @@
+"""What a fit says: standard errors, correlations and which keys the log identifies.
+
+At the solution of :mod:`chs_ocp.estimate.problem` the Gauss-Newton KKT matrix
+
+    K = [[J^T J, G^T], [G, 0]]
+
+(``J`` the Jacobian of the weighted residuals, ``G`` of the continuity gaps) gives the
+covariance of the variables as the upper-left block of ``K^-1``; its parameter block is the
+covariance of the estimate (with the prior rows in ``J`` when the fit has a prior: the
+posterior). The information the log alone carries, in units of the prior standard deviations,
+is ``F = C^-1 - I`` with ``C`` the posterior covariance of the scaled parameters: an eigenvalue
+of ``F`` below 4 is a direction along which the log determines the parameters to no better
+than half a prior standard deviation -- a key (or a combination of keys) that the log cannot
+identify.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from chs_ocp.config.params import TerrainParams
+from chs_ocp.config.problems import unit_of
+from chs_ocp.estimate.problem import EstimationProblem, Fit
+
+__all__ = ["IDENTIFIED", "WEAK", "Identifiability", "covariance", "identifiability"]
+
+IDENTIFIED = 0.1
+"""A key is identified when the log alone pins it to a tenth of its prior standard deviation
+(a fortieth of its usual range) or better."""
+
+WEAK = 0.5
+"""... weakly identified up to half of it; beyond, the log does not identify it."""
+
+
+def covariance(problem: EstimationProblem, fit: Fit, with_prior: bool = True) -> np.ndarray:
+    """Covariance (p, p) of the scaled parameters ``q = theta / sigma_prior`` at the fit.
+
+    Parameters
+    ----------
+    with_prior : bool
+        Include the prior rows (whether or not the fit had them): the covariance is then
+        always defined, and :func:`identifiability` reads the log's information from it.
+    """
+    w = ca.MX.sym("w", fit.w.size)
+    r = problem.residuals(w)
+    g = problem.constraints(w)
+    p = problem.n_theta
+    jac = ca.Function("jacs", [w], [ca.jacobian(r, w), ca.jacobian(g, w)])
+    jr, jg = (ca.sparsify(ca.DM(m)) for m in jac(fit.w))
+    data = problem.n_measurements + problem.n_start
+    if with_prior and jr.size1() == data:  # a fit without prior rows
+        rows = ca.DM(p, fit.w.size)
+        for k in range(p):
+            rows[k, fit.w.size - p + k] = 1.0
+        jr = ca.vertcat(jr, rows)
+    elif not with_prior and jr.size1() > data:
+        jr = jr[:data, :]
+    n_w, n_g = fit.w.size, jg.size1()
+    kkt = ca.vertcat(ca.horzcat(ca.mtimes(jr.T, jr), jg.T),
+                     ca.horzcat(jg, ca.DM(n_g, n_g)))
+    rhs = ca.DM(n_w + n_g, p)
+    for k in range(p):
+        rhs[n_w - p + k, k] = 1.0
+    solution = np.asarray(ca.solve(kkt, rhs, "qr"), dtype=float)
+    cov = solution[n_w - p : n_w, :]
+    return 0.5 * (cov + cov.T)
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    """Which keys a log identifies (:func:`identifiability`).
+
+    Attributes
+    ----------
+    data_std : numpy.ndarray
+        Standard error of every key from the log alone, in prior standard deviations
+        (``inf``: the log says nothing about it), shape (p,).
+    verdicts : tuple of str
+        ``"identified"``, ``"weakly identified"`` or ``"not identifiable"`` per key.
+    information : numpy.ndarray
+        Eigenvalues of the log's information ``F`` (ascending), shape (p,).
+    directions : numpy.ndarray
+        Their eigenvectors (columns), shape (p, p).
+    statements : tuple of str
+        Plain sentences: every key the log does not identify and every combination of keys
+        that it determines only together.
+    """
+
+    data_std: np.ndarray
+    verdicts: tuple[str, ...]
+    information: np.ndarray
+    directions: np.ndarray
+    statements: tuple[str, ...] = field(default=())
+
+
+def _verdict(std: float) -> str:
+    if std <= IDENTIFIED:
+        return "identified"
+    if std <= WEAK:
+        return "weakly identified"
+    return "not identifiable"
+
+
+def identifiability(keys: tuple[str, ...], cov_with_prior: np.ndarray,
+                    scales: np.ndarray | None = None) -> Identifiability:
+    """The log's information about ``keys`` from the posterior covariance of the scaled
+    parameters with the prior rows (:func:`covariance` ``with_prior=True``).
+
+    A key's data-only standard error is ``sqrt((F^-1)_kk)`` with ``F = C^-1 - I``; where
+    ``F`` is singular along a direction the key enters, it is infinite. ``scales`` (the
+    prior standard deviations, in the keys' units) put the statements in physical units.
+    """
+    scales = np.ones(len(keys)) if scales is None else np.asarray(scales, dtype=float)
+    info = np.linalg.inv(cov_with_prior) - np.eye(len(keys))
+    info = 0.5 * (info + info.T)
+    values, vectors = np.linalg.eigh(info)
+    floor = 1e-10 * max(1.0, float(np.max(np.abs(values))))
+    data_var = np.zeros(len(keys))
+    for value, vector in zip(values, vectors.T, strict=True):
+        enters = vector**2 > 1e-12
+        data_var[enters] += np.inf if value <= floor else vector[enters] ** 2 / value
+    data_std = np.sqrt(data_var)
+    verdicts = tuple(_verdict(s) for s in data_std)
+    statements = []
+    for key, std, verdict in zip(keys, data_std, verdicts, strict=True):
+        if verdict != "identified":
+            k = keys.index(key)
+            unit = unit_of(TerrainParams, key.removeprefix("terrain."))
+            amount = ("says nothing about it" if not np.isfinite(std) else
+                      f"alone determines it to +- {std * scales[k]:.3g}{unit} "
+                      f"({std:.2g} times the prior's standard deviation)")
+            statements.append(f"{key} is {verdict} from this log: the log {amount}")
+    for value, vector in zip(values, vectors.T, strict=True):
+        if value >= 1.0 / WEAK**2:
+            continue
+        involved = [(keys[k], c) for k, c in enumerate(vector) if abs(c) >= 0.3]
+        if len(involved) < 2:
+            continue
+        combo = " ".join(f"{'+' if c >= 0 else '-'} {abs(c):.2f} {k}" for k, c in involved)
+        statements.append(
+            f"{' and '.join(k for k, _ in involved)} are not separated by this log: it "
+            f"determines the combination {combo.lstrip('+ ')} (in prior standard "
+            "deviations) " + ("not at all" if value <= floor else
+                              f"to +- {1 / np.sqrt(value):.2g} only")
+            + ", so a change of one can be made up by the other")
+    return Identifiability(data_std=data_std, verdicts=verdicts, information=values,
+                           directions=vectors, statements=tuple(statements))

@@ -1,0 +1,287 @@
+"""Floor estimation from logged runs (chs_ocp.estimate, ``chs-ocp estimate``): parameters
+recovered from simulated logs, their reported uncertainty against repeated noisy logs, what a
+log cannot identify, and bad logs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from chs_ocp.estimate.fit import Z95, estimate
+from chs_ocp.estimate.log import LogError, RunLog, load_log, log_from_result, pose_names
+from chs_ocp.estimate.options import EstimationOptions
+from chs_ocp.estimate.report import covariance
+from chs_ocp.physics.chain_names import input_names
+from chs_ocp.physics.model import load_model
+from chs_ocp.runs.estimate import log_window
+from chs_ocp.sim.integrators import SimOptions
+from chs_ocp.sim.simulate import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+ONE = ROOT / "models" / "mbc_coal_dust.toml"
+THREE = ROOT / "models" / "chs_3mbc.toml"
+TRUE = {"terrain.mu_y": 0.62, "terrain.friction_angle_deg": 26.0,
+        "terrain.shear_modulus": 0.03}
+KEYS = tuple(TRUE)
+
+
+def _commands(t: np.ndarray, straight: bool) -> np.ndarray:
+    """Track speeds: start, then (unless straight) a left and a right turn."""
+    u = np.full((t.size, 2), 0.6)
+    if not straight:
+        u[(t >= 3) & (t < 8)] = [0.8, 0.35]
+        u[t >= 8] = [0.35, 0.75]
+    return u
+
+
+def _simulated_log(straight: bool = False, t_final: float = 12.0) -> RunLog:
+    plant = load_model(ONE, TRUE)
+    dt = 0.1
+    t = np.arange(round(t_final / dt)) * dt
+    accurate = SimOptions(reltol=1e-12, abstol=1e-12)  # the log's error below the fit's
+    result = simulate(plant, plant.initial_state(), _commands(t, straight), t_final, dt=dt,
+                      options=accurate)
+    assert result.success
+    return log_from_result(result)
+
+
+@pytest.fixture(scope="module")
+def turn_log() -> RunLog:
+    return _simulated_log()
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model(ONE)
+
+
+def _noisy(log: RunLog, seed: int, sigma_position: float, sigma_heading: float) -> RunLog:
+    rng = np.random.default_rng(seed)
+    poses = log.poses.copy()
+    for j in range(log.n_mbc):
+        poses[:, 3 * j : 3 * j + 2] += sigma_position * rng.standard_normal((log.t.size, 2))
+        poses[:, 3 * j + 2] += sigma_heading * rng.standard_normal(log.t.size)
+    return RunLog(log.t, log.u, poses, source=f"{log.source} (noise seed {seed})")
+
+
+def test_free_floor_dynamics_equal_the_models_loaded_with_those_values():
+    """ChainOptions.free_floor: the chain as a function of its floor keys is the model file's
+    chain at the file's values and a model loaded with other values at those (3 MBCs, eqs.
+    4.16-4.21 through the whole chain)."""
+    model = load_model(THREE)
+    keys = ("mu_y", "friction_angle_deg", "shear_modulus", "cohesion", "mu_x")
+    free = model.with_options(free_floor=keys).dynamics()
+    assert free.name_in() == ["x", "u", "floor"]
+    rng = np.random.default_rng(3)
+    x = model.initial_state(speed=0.4) + 0.01 * rng.standard_normal(model.nx)
+    u = np.array([0.7, 0.4, 0.6, 0.5, 0.45, 0.65])
+    terrain = model.params.terrain
+    at_file = np.array([getattr(terrain, k) for k in keys])
+    np.testing.assert_allclose(np.asarray(free(x, u, at_file)).ravel(),
+                               np.asarray(model.dynamics()(x, u)).ravel(), rtol=0, atol=1e-10)
+    other = np.array([0.7, 24.0, 0.04, 2000.0, 0.08])
+    changed = load_model(THREE, {f"terrain.{k}": float(v) for k, v in zip(keys, other,
+                                                                         strict=True)})
+    np.testing.assert_allclose(np.asarray(free(x, u, other)).ravel(),
+                               np.asarray(changed.dynamics()(x, u)).ravel(), rtol=0, atol=1e-10)
+
+
+def test_a_floor_key_that_is_not_one_is_refused():
+    model = load_model(ONE)
+    with pytest.raises(ValueError, match="'mass' is not a floor key"):
+        model.with_options(free_floor=("mass",))
+
+
+def test_noise_free_log_gives_the_true_floor(turn_log, model):
+    """Without noise and without the prior the fit returns the floor that made the log, to
+    1e-4 relative (the RK4 flow against CVODES' log is the only difference)."""
+    options = EstimationOptions(keys=KEYS, sigma_position=0.001, sigma_heading_deg=0.05,
+                                stride=2, prior=False)
+    est = estimate(model, turn_log, options)
+    assert est.success, est.fit.status
+    truth = np.array(list(TRUE.values()))
+    np.testing.assert_allclose(est.values, truth, rtol=1e-4)
+    assert np.all(np.abs(est.file_values - truth) / truth > 0.15)  # it did have to move
+    assert est.identifiability.verdicts == ("identified",) * 3
+    assert est.noise_ratio < 0.05  # residuals far below the declared noise: no noise
+
+
+def _coverage(log: RunLog, model, seeds: range) -> tuple[np.ndarray, np.ndarray]:
+    """For every seed, whether each key's 95 % interval holds the truth, and its error in
+    reported standard errors (position noise 1 cm, heading noise 0.2 deg)."""
+    sigma_p, sigma_h = 0.01, np.radians(0.2)
+    options = EstimationOptions(keys=KEYS, sigma_position=sigma_p, sigma_heading_deg=0.2,
+                                stride=2)
+    truth = np.array(list(TRUE.values()))
+    z = []
+    for seed in seeds:
+        est = estimate(model, _noisy(log, seed, sigma_p, sigma_h), options)
+        assert est.success, (seed, est.fit.status)
+        z.append((est.values - truth) / est.std)
+    z = np.array(z)
+    return np.abs(z) <= Z95, z
+
+
+def test_reported_intervals_cover_the_truth_over_noisy_logs(turn_log, model):
+    """With position noise of 1 cm and heading noise of 0.2 deg, the 95 % intervals hold the
+    true floor in most of 5 seeds (measured: 15 of 15 key-seeds), and the errors in reported
+    standard errors have an RMS of order 1 (the covariance is neither optimistic nor
+    pessimistic by much). The slow test below takes 20 seeds."""
+    inside, z = _coverage(turn_log, model, range(5))
+    assert inside.sum(axis=0).min() >= 4, inside.sum(axis=0)
+    assert 0.3 < np.sqrt(np.mean(z**2)) < 2.0, np.sqrt(np.mean(z**2, axis=0))
+
+
+@pytest.mark.slow
+def test_reported_intervals_cover_the_truth_over_twenty_seeds(turn_log, model):
+    """20 seeds: each key's 95 % interval holds the truth in at least 17 (a binomial(20,
+    0.95) count is below 17 with probability 1.6 %); the RMS of the errors in standard
+    errors within [0.6, 1.5]."""
+    inside, z = _coverage(turn_log, model, range(5, 25))
+    assert inside.sum(axis=0).min() >= 17, inside.sum(axis=0)
+    assert 0.6 < np.sqrt(np.mean(z**2)) < 1.5, np.sqrt(np.mean(z**2, axis=0))
+
+
+def test_straight_running_says_nothing_about_the_lateral_resistance(model):
+    """On a straight run the lateral resistance of eqs. 4.19-4.21 never acts: mu_y is
+    reported not identifiable, by name; the turn log identifies it."""
+    log = _simulated_log(straight=True, t_final=6.0)
+    options = EstimationOptions(keys=("terrain.mu_y", "terrain.shear_modulus"), stride=2,
+                                sigma_position=0.01, sigma_heading_deg=0.2)
+    est = estimate(model, log, options)
+    assert est.success
+    assert est.identifiability.verdicts[0] == "not identifiable"
+    assert not np.isfinite(est.identifiability.data_std[0])
+    assert any(s.startswith("terrain.mu_y is not identifiable") and "says nothing" in s
+               for s in est.identifiability.statements)
+    assert est.values[0] == pytest.approx(est.file_values[0], abs=1e-6)  # the prior's value
+
+
+def test_cohesion_and_friction_angle_trade_off_on_a_straight_run(model):
+    """Thrust c A + W tan(phi) (eq. 4.16 under a uniform load): a straight run at constant
+    load determines only a combination of cohesion and friction angle; the statement names
+    both."""
+    log = _simulated_log(straight=True, t_final=6.0)
+    options = EstimationOptions(keys=("terrain.cohesion", "terrain.friction_angle_deg"),
+                                stride=2, sigma_position=0.01, sigma_heading_deg=0.2)
+    est = estimate(model, log, options)
+    assert est.success
+    weakest = est.identifiability.directions[:, 0]  # of the smallest information
+    assert est.identifiability.information[0] < 4.0 and np.all(np.abs(weakest) > 0.3)
+    assert any("terrain.cohesion and terrain.friction_angle_deg are not separated" in s
+               for s in est.identifiability.statements)
+
+
+def test_covariance_equals_single_shooting_gauss_newton(turn_log, model):
+    """The covariance read from the multiple-shooting KKT matrix equals (J^T J)^-1 of the
+    same residuals as functions of the initial state and the parameters alone (single
+    shooting, derivatives by CasADi through the flow): two computations of eq. (J^T J)^-1."""
+    log = log_window(turn_log, "2:9")
+    options = EstimationOptions(keys=KEYS, sigma_position=0.01, sigma_heading_deg=0.2,
+                                stride=2)
+    est = estimate(model, log, options)
+    problem, fit = est.problem, est.fit
+    z0, q = ca.MX.sym("z0", problem.nx), ca.MX.sym("q", problem.n_theta)
+    z, nodes = z0, [z0]
+    stride = problem.steps.shape[0]
+    for k in range(problem.nodes.size - 1):
+        z = problem.interval(z, problem.commands[:, k * stride : (k + 1) * stride],
+                             problem.steps[:, k], q)
+        nodes.append(z)
+    w = ca.vertcat(*nodes, q)
+    r = problem.residuals(w)
+    jac = np.asarray(ca.Function("j", [z0, q], [ca.jacobian(r, ca.vertcat(z0, q))])(
+        fit.x[0] / problem.x_scales, fit.theta / problem.theta_scales), dtype=float)
+    single = np.linalg.pinv(jac.T @ jac)[-problem.n_theta:, -problem.n_theta:]
+    np.testing.assert_allclose(covariance(problem, fit), single, rtol=2e-3, atol=1e-9)
+
+
+def _write_csv(log: RunLog, path: Path, drop: str | None = None, nan_row: int | None = None,
+               swap: int | None = None) -> Path:
+    names = ["t", *pose_names(log.n_mbc), *input_names(log.n_mbc)]
+    u = np.vstack([log.u, log.u[-1]])
+    data = np.column_stack([log.t, log.poses, u])
+    if nan_row is not None:
+        data[nan_row, 2] = np.nan
+    if swap is not None:
+        data[[swap, swap + 1], 0] = data[[swap + 1, swap], 0]
+    keep = [k for k, n in enumerate(names) if n != drop]
+    lines = [",".join(names[k] for k in keep)]
+    lines += [",".join("" if np.isnan(v) else repr(float(v)) for v in row[keep]) for row in data]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_csv_log_reads_as_the_result_it_was_written_from(turn_log, tmp_path):
+    log = load_log(_write_csv(turn_log, tmp_path / "log.csv"))
+    np.testing.assert_array_equal(log.t, turn_log.t)
+    np.testing.assert_array_equal(log.poses, turn_log.poses)
+    np.testing.assert_array_equal(log.u, turn_log.u)
+
+
+@pytest.mark.parametrize(("kind", "match"), [
+    ("missing", r"log.csv: column 'Y_1': missing"),
+    ("nan", r"log.csv: column 'Y_1': is not a finite number in row 6 \(t = 0.5 s\)"),
+    ("order", r"log.csv: column 't': is not strictly increasing: row 5"),
+])
+def test_bad_csv_logs_name_the_column_and_row(turn_log, tmp_path, kind, match):
+    path = _write_csv(turn_log, tmp_path / "log.csv", drop="Y_1" if kind == "missing" else None,
+                      nan_row=5 if kind == "nan" else None, swap=3 if kind == "order" else None)
+    with pytest.raises(LogError, match=match):
+        load_log(path)
+
+
+def test_a_window_outside_the_log_is_refused(turn_log):
+    with pytest.raises(LogError, match=r"--window '0:40' reaches outside the log: the log "
+                                       r"runs from t = 0 s to 12 s"):
+        log_window(turn_log, "0:40")
+
+
+def _cli(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "chs_ocp.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=600)
+
+
+@pytest.mark.parametrize(("args", "match"), [
+    (["--keys", "terrain.mu_y,mbc.mass"],
+     "chs-ocp estimate --keys: 'mbc.mass' is not an estimable model key"),
+    (["--keys", "terrain.mu_z"], "'terrain.mu_z' is not an estimable model key"),
+    (["--window", "5:100"], "--window '5:100' reaches outside the log"),
+])
+def test_bad_estimate_options_are_one_line_errors(turn_log, tmp_path, args, match):
+    csv = _write_csv(turn_log, tmp_path / "log.csv")
+    done = _cli("estimate", str(csv), "--model", str(ONE), "--out", str(tmp_path / "e"), *args)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and match in lines[0], done.stderr
+
+
+def test_estimate_command_writes_the_estimate_and_a_model_file(turn_log, tmp_path):
+    """``chs-ocp estimate`` on a CSV log: estimate.json, a model file that loads with the
+    estimated floor, and the two figures."""
+    csv = _write_csv(turn_log, tmp_path / "log.csv")
+    out = tmp_path / "estimate"
+    done = _cli("estimate", str(csv), "--model", str(ONE), "--out", str(out),
+                "--keys", "terrain.mu_y,terrain.shear_modulus", "--stride", "2",
+                "--sigma-position", "0.005", "--quiet")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "estimate.json").read_text())
+    assert summary["success"] and set(summary["keys"]) == {"terrain.mu_y",
+                                                           "terrain.shear_modulus"}
+    mu = summary["keys"]["terrain.mu_y"]
+    assert mu["ci95"][0] < mu["value"] < mu["ci95"][1]
+    assert summary["software"]["casadi"] == ca.__version__
+    fitted = load_model(out / "model.toml")
+    assert fitted.params.terrain.mu_y == pytest.approx(mu["value"], rel=1e-12)
+    assert fitted.params.terrain.cohesion == load_model(ONE).params.terrain.cohesion
+    errors = summary["replay_max_position_error_m"]
+    assert errors["estimated_floor"] < 0.2 * errors["file_floor"]
+    assert (out / "residuals.png").stat().st_size > 10_000
+    assert (out / "replay.png").stat().st_size > 10_000
+    assert "terrain.mu_y" in done.stdout
