@@ -15,11 +15,18 @@ import numpy as np
 
 from chs_ocp.estimate.log import RunLog
 from chs_ocp.estimate.options import EstimationOptions
-from chs_ocp.estimate.problem import EstimationProblem, Fit, build_problem, solve
+from chs_ocp.estimate.problem import (
+    EstimationProblem,
+    Fit,
+    build_problem,
+    dynamics_at,
+    rk4_substeps,
+    solve,
+)
 from chs_ocp.estimate.report import Identifiability, covariance, identifiability
 from chs_ocp.physics.model import Model
 
-__all__ = ["REST_DISTANCE", "Z95", "Estimate", "estimate"]
+__all__ = ["REST_DISTANCE", "Z95", "Estimate", "channel_residuals", "estimate"]
 
 REST_DISTANCE = 0.02
 """With ``skip_rest``, the fit starts once an MBC has moved this far [m] (plus three times the
@@ -42,9 +49,11 @@ class Estimate:
         Estimated and model-file values, shape (p,), units of ``[terrain]``.
     std : numpy.ndarray
         Standard errors, shape (p,): of the posterior with the prior, or of the log alone
-        without it (``inf`` where the log does not determine a key).
+        without it (``inf`` where the log does not determine a key; NaN where the covariance
+        is not defined, :func:`chs_ocp.estimate.report.covariance`).
     correlation : numpy.ndarray
-        Correlation matrix of the estimate, shape (p, p).
+        Correlation matrix of the estimate, shape (p, p) (NaN rows for keys the log does not
+        determine, without the prior).
     identifiability : Identifiability
         What the log alone determines.
     at_bound : tuple of bool
@@ -96,10 +105,8 @@ class Estimate:
     def residuals(self) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
         """Times (M + 1,), residuals (M + 1, m) in the channels' units, and channel names."""
         problem = self.problem
-        r = np.asarray(problem.residuals(self.fit.w), dtype=float).ravel()
-        m = len(problem.channels)
-        weighted = r[: problem.n_measurements].reshape(-1, m)
-        return (self.log.t[problem.nodes], weighted * problem.sigmas, problem.channels)
+        return (self.log.t[problem.nodes], channel_residuals(problem, self.fit.w),
+                problem.channels)
 
 
 def estimate(model: Model, log: RunLog, options: EstimationOptions,
@@ -125,30 +132,39 @@ def estimate(model: Model, log: RunLog, options: EstimationOptions,
         log = log.moving(3.0 * options.sigma_position + REST_DISTANCE)
     problem = build_problem(model, log, options)
     fit = solve(problem, model, log, theta0)
+    if options.integrator == "rk4" and fit.success:  # steps chosen at the file's floor
+        nodes = problem.nodes
+        needed = rk4_substeps(dynamics_at(model, options, fit.theta), fit.x,
+                              log.u[np.minimum(nodes, log.u.shape[0] - 1)],
+                              float(np.max(np.diff(log.t))))
+        if needed > 4 * problem.substeps:  # rho h > 1 on the fitted floor: again, finer
+            problem = build_problem(model, log, options, fit.theta)
+            fit = solve(problem, model, log, fit.theta)
     scales = problem.theta_scales
-    cov_prior = covariance(problem, fit, with_prior=True)
+    cov_prior = covariance(problem, fit)
     ident = identifiability(options.keys, cov_prior, scales)
-    if options.prior:
-        cov = cov_prior
-    else:
-        info = np.linalg.inv(cov_prior) - np.eye(len(options.keys))
-        cov = (np.linalg.inv(info) if np.all(np.isfinite(ident.data_std))
-               else np.diag(ident.data_std**2))
-    std = np.sqrt(np.clip(np.diag(cov), 0.0, None)) * scales
-    std = np.where(np.isfinite(ident.data_std) | options.prior, std, np.inf)
+    cov = cov_prior if options.prior else np.linalg.pinv(ident.log_information)
+    unknown = ~np.isfinite(ident.data_std) & (not options.prior)
+    cov[unknown, :] = cov[:, unknown] = np.nan  # the log alone does not determine them
+    std = np.where(unknown, np.inf, np.sqrt(np.clip(np.diag(cov), 0.0, None)) * scales)
     with np.errstate(invalid="ignore", divide="ignore"):
-        norm = np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
-        correlation = np.where(norm > 0, cov / norm, np.nan)
+        correlation = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
     span = problem.bounds[:, 1] - problem.bounds[:, 0]
     at_bound = tuple(bool(min(abs(v - lo), abs(hi - v)) <= 1e-6 * s)
                      for v, (lo, hi), s in zip(fit.theta, problem.bounds, span, strict=True))
-    r = np.asarray(problem.residuals(fit.w), dtype=float).ravel()[: problem.n_measurements]
-    m = len(problem.channels)
-    physical = r.reshape(-1, m) * problem.sigmas
+    physical = channel_residuals(problem, fit.w)
     rms = {name: float(np.sqrt(np.mean(physical[:, k] ** 2)))
            for k, name in enumerate(problem.channels)}
+    weighted = physical / problem.sigmas
     dof = max(1, problem.n_measurements - problem.nx - problem.n_theta)
     return Estimate(keys=options.keys, values=fit.theta, file_values=problem.theta_file,
                     std=std, correlation=correlation, identifiability=ident,
                     at_bound=at_bound, fit=fit, problem=problem, log=log, options=options,
-                    residual_rms=rms, noise_ratio=math.sqrt(float(r @ r) / dof))
+                    residual_rms=rms,
+                    noise_ratio=math.sqrt(float(np.sum(weighted**2)) / dof))
+
+
+def channel_residuals(problem: EstimationProblem, w: np.ndarray) -> np.ndarray:
+    """Measured minus fitted at every node (M + 1, m), in the channels' units (m, rad)."""
+    r = np.asarray(problem.residuals(w), dtype=float).ravel()[: problem.n_measurements]
+    return r.reshape(-1, len(problem.channels)) * problem.sigmas

@@ -25,10 +25,11 @@ Headings are unwrapped on loading, so that a log may wrap them into (-pi, pi].
 
 from __future__ import annotations
 
+import csv
 import math
 import os
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -73,9 +74,6 @@ class RunLog:
         Measured dolly positions ``e_D`` [m], if logged.
     source : str
         Where the log was read from.
-    truth : dict
-        Known true states of a simulated log (``{"x": (K, nx)}``), for tests and reports;
-        empty for field data. Never used by the estimator.
     """
 
     t: np.ndarray
@@ -84,7 +82,6 @@ class RunLog:
     pig_angles: np.ndarray | None = None
     dollies: np.ndarray | None = None
     source: str = ""
-    truth: dict = field(default_factory=dict, compare=False)
 
     @property
     def n_mbc(self) -> int:
@@ -117,27 +114,29 @@ class RunLog:
         def cut(a):
             return None if a is None else a[first:last]
 
-        truth = {k: v[first:last] for k, v in self.truth.items()}
         return RunLog(self.t[first:last], self.u[first:last - 1], self.poses[first:last],
-                      cut(self.pig_angles), cut(self.dollies), self.source, truth)
+                      cut(self.pig_angles), cut(self.dollies), self.source)
 
 
 def _checked(source: str, t: np.ndarray, u: np.ndarray, columns: dict[str, np.ndarray],
-             n_mbc: int, truth: dict | None = None) -> RunLog:
+             n_mbc: int) -> RunLog:
     """A :class:`RunLog` from named columns, with one-line errors naming the source."""
     if t.size < 3:
         raise LogError(source, "t", f"has {t.size} samples; a log needs at least 3")
+    optional = {f"theta_P_{i}" for i in range(1, n_mbc)} | {f"e_D_{k}" for k in
+                                                            range(2, n_mbc + 1)}
     used = {name: values for name, values in columns.items()
-            if name in pose_names(n_mbc) or name.startswith(("theta_P_", "e_D_"))}
+            if name in pose_names(n_mbc) or name in optional}
     for name, values in {"t": t, **used}.items():
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:
             at = "" if name == "t" else f" (t = {t[bad[0]]:.6g} s)"
             raise LogError(source, name, f"is not a finite number in row {int(bad[0]) + 1}{at}")
-    bad_u = np.flatnonzero(~np.all(np.isfinite(u), axis=1))
+    bad_u = np.argwhere(~np.isfinite(u))
     if bad_u.size:
-        raise LogError(source, "VtR/VtL", f"not a finite number in row {int(bad_u[0]) + 1} "
-                                          f"(t = {t[bad_u[0]]:.6g} s)")
+        row, column = (int(v) for v in bad_u[0])
+        raise LogError(source, input_names(n_mbc)[column], f"is not a finite number in row "
+                                                           f"{row + 1} (t = {t[row]:.6g} s)")
     steps = np.diff(t)
     if np.any(steps <= 0.0):
         k = int(np.flatnonzero(steps <= 0.0)[0])
@@ -148,11 +147,13 @@ def _checked(source: str, t: np.ndarray, u: np.ndarray, columns: dict[str, np.nd
     links = range(1, n_mbc)
     pigs = [columns.get(f"theta_P_{i}") for i in links]
     dollies = [columns.get(f"e_D_{i + 1}") for i in links]
-    pig_angles = np.unwrap(np.column_stack(pigs), axis=0) if links and all(
-        p is not None for p in pigs) else None
+    pig_angles = None
+    if links and all(p is not None for p in pigs):  # on the branch of the MBC behind
+        behind = poses[:, 5::3]  # theta_{i+1}
+        pig_angles = behind + np.angle(np.exp(1j * (np.column_stack(pigs) - behind)))
     dolly_positions = (np.column_stack(dollies) if links and all(d is not None for d in dollies)
                        else None)
-    return RunLog(t, u, poses, pig_angles, dolly_positions, source, truth or {})
+    return RunLog(t, u, poses, pig_angles, dolly_positions, source)
 
 
 def _n_mbc(source: str, names) -> int:
@@ -171,8 +172,7 @@ def _n_mbc(source: str, names) -> int:
 
 def log_from_result(result: Result | str | os.PathLike) -> RunLog:
     """The log of a run (a :class:`chs_ocp.sim.results.Result` or its directory): its plant
-    poses, track speeds, and its pig-angle and dolly outputs where it has them. The true
-    states go to ``truth``."""
+    poses, track speeds, and its pig-angle and dolly outputs where it has them."""
     if isinstance(result, Result):
         path = result.metadata.get("scenario", {}).get("name") or "<result>"
     else:
@@ -188,35 +188,41 @@ def log_from_result(result: Result | str | os.PathLike) -> RunLog:
         if name.startswith(("theta_P_", "e_D_")):
             columns[name] = np.asarray(result.outputs[name], dtype=float)
     u = np.column_stack([result.input(name) for name in input_names(n)])[: result.t.size - 1]
-    return _checked(str(path), np.asarray(result.t, dtype=float), u, columns, n,
-                    {"x": np.asarray(result.x, dtype=float)})
+    return _checked(str(path), np.asarray(result.t, dtype=float), u, columns, n)
 
 
 def _log_from_csv(path: Path) -> RunLog:
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
-        raise LogError(str(path), "file", f"cannot be read: {exc}") from None
+        raise LogError(str(path), "", f"cannot be read: {exc}") from None
     lines = [line for line in text.splitlines() if line.strip() and not line.startswith("#")]
     if not lines:
         raise LogError(str(path), "t", "missing: the file has no header row")
-    header = [name.strip() for name in lines[0].split(",")]
+    header = [name.strip() for name in next(csv.reader(lines[:1]))]
     if "t" not in header:
         raise LogError(str(path), "t", "missing: the header row has no column 't'")
-    rows = []
-    for number, line in enumerate(lines[1:], start=2):
-        cells = line.split(",")
+    rows = list(csv.reader(lines[1:]))
+    for number, cells in enumerate(rows, start=1):
         if len(cells) != len(header):
-            raise LogError(str(path), "", f"row {number - 1} has {len(cells)} cells, the "
-                                          f"header {len(header)}")
-        try:
-            rows.append([float(c) if c.strip() else math.nan for c in cells])
-        except ValueError:
-            raise LogError(str(path), "", f"row {number - 1} has a cell that is not a "
-                                          f"number: {line.strip()!r}") from None
-    data = np.array(rows, dtype=float).reshape(len(rows), len(header))
-    columns = {name: data[:, k] for k, name in enumerate(header)}
-    n = _n_mbc(str(path), columns)
+            raise LogError(str(path), "", f"row {number} has {len(cells)} cells, the header "
+                                          f"{len(header)}")
+    n = _n_mbc(str(path), header)
+    optional = {f"theta_P_{i}" for i in range(1, n)} | {f"e_D_{k}" for k in range(2, n + 1)}
+    used = {"t", *pose_names(n), *input_names(n), *(optional & set(header))}
+    columns = {}
+    for k, name in enumerate(header):  # only the columns used; others may hold anything
+        if name not in used:
+            continue
+        values = np.empty(len(rows))
+        for number, cells in enumerate(rows, start=1):
+            cell = cells[k].strip()
+            try:
+                values[number - 1] = float(cell) if cell else math.nan
+            except ValueError:
+                raise LogError(str(path), name, f"row {number}: {cell!r} is not a "
+                                                "number") from None
+        columns[name] = values
     u = np.column_stack([columns[name] for name in input_names(n)])[:-1]
     return _checked(str(path), columns["t"], u, columns, n)
 

@@ -1,4 +1,4 @@
-"""Options of the floor estimation (``[estimate]`` of a scenario, ``chs-ocp estimate``)."""
+"""Options of the floor estimation (``chs-ocp estimate``, :mod:`chs_ocp.estimate.fit`)."""
 
 from __future__ import annotations
 
@@ -68,7 +68,8 @@ class EstimationOptions:
     pig_angles, dollies : bool
         Fit the logged pig angles / dolly positions too (if the log has them).
     stride : int
-        Log samples per shooting interval (the commands may change inside one).
+        Log samples per shooting interval (the commands may change inside one); only the
+        samples at the nodes are fitted, those in between are not.
     skip_rest : bool
         Drop the samples before the train moves (:func:`chs_ocp.estimate.fit.estimate`):
         they say nothing about the floor, and a fit that starts at standstill starts on the
@@ -98,7 +99,8 @@ class EstimationOptions:
                                   gt=0.0, le=10.0, usual=(1e-4, 0.5))
     pig_angles: bool = option("fit the logged pig angles", default=True)
     dollies: bool = option("fit the logged dolly positions", default=True)
-    stride: int = integer("log samples per shooting interval", default=1, ge=1, le=1000)
+    stride: int = integer("log samples per shooting interval (only the samples at the "
+                          "nodes are fitted)", default=1, ge=1, le=1000)
     skip_rest: bool = option("start the fit when the train moves (a standstill at the "
                              "start says nothing about the floor)", default=True)
     prior: bool = option("weak prior on every key (a quarter of its usual range)",

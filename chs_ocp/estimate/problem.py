@@ -3,8 +3,8 @@
 Unknowns: the model's full state at the shooting nodes (every ``stride``-th sample of the log;
 velocities, slips and the other unmeasured states included) and the chosen floor keys
 ``theta``. With ``Phi`` the model's flow over one shooting interval under the logged commands
-(CVODES on the chain of the model file with ``theta`` free, :class:`ChainOptions`
-``free_floor``), the problem is::
+(RK4 steps or CVODES on the chain of the model file with ``theta`` free,
+:class:`chs_ocp.physics.chain.ChainOptions` ``free_floor``), the problem is::
 
     min  1/2 sum_k |(y_k - h(x_k)) / sigma|^2  +  1/2 |(theta - theta_file) / sigma_prior|^2
     s.t. x_{k+1} = Phi(x_k, u_k, theta),   theta within its plausible range,
@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from chs_ocp.config.params import SPEED_MAX
-from chs_ocp.estimate.log import RunLog
+from chs_ocp.estimate.log import LogError, RunLog
 from chs_ocp.estimate.options import EstimationOptions, key_range, prior_scale
 from chs_ocp.physics import mbc
 from chs_ocp.physics.kinematics import link_geometry
@@ -34,7 +34,8 @@ from chs_ocp.physics.model import Model
 from chs_ocp.sim.integrators import spectral_radius
 from chs_ocp.sim.interrupt import interruptible
 
-__all__ = ["EstimationProblem", "Fit", "build_problem", "initial_nodes", "solve", "state_bounds"]
+__all__ = ["EstimationProblem", "Fit", "build_problem", "dynamics_at", "initial_nodes",
+           "rk4_substeps", "solve", "state_bounds"]
 
 _INTEGRATOR_TOL = 1e-8  # as the simulator's default (chs_ocp.sim.simulate)
 _DAMPING = 1e-8  # Levenberg-Marquardt term of the Gauss-Newton matrix (scaled variables):
@@ -52,6 +53,7 @@ where it converges, it does in 10-40."""
 RK4_RHO_H = 4.0
 """RK4 steps per log sample: ``RK4_RHO_H rho h`` (``rho h_step <= 1/4``): the flow's error on a
 noise-free simulated log is then below 1e-5 of the parameters (1e-4 at ``rho h_step = 1/2``)."""
+_DIFFERENCE_NOISE = math.sqrt(26.0) / 2.0  # noise of (-3 x0 + 4 x1 - x2) / 2 over that of x
 _START_ACCELERATION = 1.0  # [m/s^2] about what a starting track gives an MBC
 
 
@@ -252,28 +254,30 @@ def _flow(model: Model, options: EstimationOptions, substeps: int) -> ca.Functio
 
 def _start_velocities(model: Model, log: RunLog, first: np.ndarray,
                       options: EstimationOptions) -> tuple[np.ndarray, np.ndarray]:
-    """The first node's body velocities from the logged poses (second-order differences,
-    :func:`initial_nodes`) and their standard deviations: twice the position noise (or the
-    heading noise times half a track tread) over the first sample interval, plus the change
-    of velocity over one interval at :data:`_START_ACCELERATION` (the differences do not
-    follow a track that starts or stops)."""
+    """The first node's body velocities from the logged poses (second-order one-sided
+    differences, :func:`initial_nodes`) and their standard deviations: the noise of those
+    differences, ``sqrt(26)/2`` times the position noise (or the heading noise times half a
+    track tread) over the first sample interval, plus the change of velocity over one
+    interval at :data:`_START_ACCELERATION` (the differences do not follow a track that
+    starts or stops). The rows reuse the first three poses, already fitted: they count that
+    information twice, a small overconfidence of the first node only."""
     h = float(log.t[1] - log.t[0])
-    sigma_v = 2.0 * options.sigma_position / h + _START_ACCELERATION * h
+    sigma_v = _DIFFERENCE_NOISE * options.sigma_position / h + _START_ACCELERATION * h
     rows, sigmas = [], []
     for j, params in enumerate(model.params.mbcs):
         rows += [6 * j + 3, 6 * j + 4, 6 * j + 5]
-        sigma_w = 2.0 * np.radians(options.sigma_heading_deg) / h
+        sigma_w = _DIFFERENCE_NOISE * np.radians(options.sigma_heading_deg) / h
         sigmas += [sigma_v, sigma_v, max(sigma_w, sigma_v / (0.5 * params.tread))]
     return first[rows], np.array(sigmas)
 
 
-def rk4_substeps(model: Model, x: np.ndarray, u: np.ndarray, h: float) -> int:
+def rk4_substeps(dynamics: ca.Function, x: np.ndarray, u: np.ndarray, h: float) -> int:
     """RK4 steps per log sample of ``h`` [s]: ``rho h / n <= 1 / RK4_RHO_H`` with ``rho`` the
     largest spectral radius of ``df/dx`` (:func:`chs_ocp.sim.integrators.spectral_radius`) at
     up to twelve of the states ``x`` (n, nx) with their commands ``u`` (n, nu): well inside
     RK4's stability region (2.8) and accurate on the fast slip and lateral modes."""
     picks = np.unique(np.linspace(0, len(x) - 1, min(len(x), 12)).astype(int))
-    rho = max(spectral_radius(model.dynamics(), x[k], u[k]) for k in picks)
+    rho = np.nanmax([spectral_radius(dynamics, x[k], u[k]) for k in picks])
     if not np.isfinite(rho):
         return 8
     return max(1, math.ceil(RK4_RHO_H * rho * h))
@@ -310,7 +314,15 @@ def initial_nodes(model: Model, log: RunLog, nodes: np.ndarray) -> np.ndarray:
     return np.array(guess)
 
 
-def build_problem(model: Model, log: RunLog, options: EstimationOptions) -> EstimationProblem:
+def dynamics_at(model: Model, options: EstimationOptions, theta: np.ndarray) -> ca.Function:
+    """``xdot = f(x, u)`` of the model with the keys at ``theta`` (p,)."""
+    free = model.with_options(free_floor=options.floor_keys).dynamics()
+    x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
+    return ca.Function("dynamics", [x, u], [free(x, u, ca.DM(theta))], ["x", "u"], ["xdot"])
+
+
+def build_problem(model: Model, log: RunLog, options: EstimationOptions,
+                  theta: np.ndarray | None = None) -> EstimationProblem:
     """Build the estimation program of ``options.keys`` for the ``log`` (module docstring).
 
     Parameters
@@ -321,27 +333,32 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions) -> Esti
         The log, with as many MBCs as the model.
     options : EstimationOptions
         Keys, noise levels, stride, prior.
+    theta : numpy.ndarray, optional
+        Values of the keys at which the RK4 steps are chosen (default: the file's).
 
     Raises
     ------
-    ValueError
+    LogError
         The log's train is not the model's, or it is shorter than two shooting intervals.
     """
     if log.n_mbc != model.n_mbc:
-        raise ValueError(f"{log.source}: the log has {log.n_mbc} MBCs, the model "
-                         f"{model.params.source or model.params.name!r} {model.n_mbc}")
+        raise LogError(log.source, "", f"the log has {log.n_mbc} MBCs, the model "
+                                       f"{model.params.source or model.params.name!r} "
+                                       f"{model.n_mbc}")
     stride = options.stride
     nodes = np.arange(0, log.t.size, stride)
     if nodes.size < 3:
-        raise ValueError(f"stride = {stride}: the log of {log.t.size} samples gives "
-                         f"{nodes.size} shooting nodes; at least 3 are needed")
+        raise LogError(log.source, "", f"--stride {stride}: the {log.t.size} samples fitted "
+                                       f"give {nodes.size} shooting nodes; at least 3 are "
+                                       "needed")
     guess = initial_nodes(model, log, nodes)
-    substeps = rk4_substeps(model, guess, log.u[np.minimum(nodes, log.u.shape[0] - 1)],
+    theta_file = np.array([getattr(model.params.terrain, k) for k in options.floor_keys])
+    substeps = rk4_substeps(dynamics_at(model, options, theta_file if theta is None else theta),
+                            guess, log.u[np.minimum(nodes, log.u.shape[0] - 1)],
                             float(np.max(np.diff(log.t))))
     step = _flow(model, options, substeps)
     nx, nu, p = model.nx, model.nu, len(options.keys)
     x_scales = model.state_scales()
-    theta_file = np.array([getattr(model.params.terrain, k) for k in options.floor_keys])
     theta_scales = np.array([prior_scale(k) for k in options.keys])
 
     # one shooting interval: `stride` steps of the log (MX, so CVODES is called, not inlined)
@@ -375,13 +392,14 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions) -> Esti
     start, start_sigma = _start_velocities(model, log, guess[0], options)
     velocity_rows = [6 * j + k for j in range(model.n_mbc) for k in (3, 4, 5)]
     first = zs[:, 0] * ca.DM(x_scales)
-    resid.append((first[velocity_rows] - ca.DM(start)) / ca.DM(start_sigma))
+    start_rows = [(first[velocity_rows] - ca.DM(start)) / ca.DM(start_sigma)]
     if model.relaxed:  # and its lateral filters near its sliding velocities (time 0.05 s)
         n = model.n_mbc
         for j in range(n):
             filters = first[6 * n + 2 * (n + j) : 6 * n + 2 * (n + j) + 2]
-            resid.append((filters - first[[6 * j + 4, 6 * j + 5]])
-                         / ca.DM(start_sigma[3 * j + 1 : 3 * j + 3]))
+            start_rows.append((filters - first[[6 * j + 4, 6 * j + 5]])
+                              / ca.DM(start_sigma[3 * j + 1 : 3 * j + 3]))
+    resid += start_rows
     if options.prior:
         resid.append(ws[-p:] - ca.DM(theta_file / theta_scales))
     r = ca.vertcat(*resid)
@@ -399,9 +417,11 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions) -> Esti
                         "ipopt": {**ipopt, "max_iter": min(options.max_iter,
                                                            GAUSS_NEWTON_ITERATIONS)}})
 
-    def exact() -> ca.Function:
+    def exact() -> ca.Function:  # started from the Gauss-Newton point and multipliers
         return ca.nlpsol("floor_estimate_exact", "ipopt", nlp,
-                         {"print_time": False, "ipopt": ipopt})
+                         {"print_time": False,
+                          "ipopt": {**ipopt, "warm_start_init_point": "yes",
+                                    "mu_init": 1e-6}})
 
     bounds = np.array([key_range(k) for k in options.keys])
     return EstimationProblem(
@@ -409,7 +429,7 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions) -> Esti
         constraints=ca.Function("constraints", [w], [gaps], ["w"], ["g"]),
         nodes=nodes, x_scales=x_scales, theta_scales=theta_scales, theta_file=theta_file,
         bounds=bounds, n_measurements=int(sigmas.size * nodes.size),
-        n_start=len(velocity_rows) * (5 if model.relaxed else 3) // 3, channels=channels,
+        n_start=sum(row.numel() for row in start_rows), channels=channels,
         sigmas=sigmas, substeps=substeps, interval=interval, commands=u_blocks,
         steps=h_blocks)
 

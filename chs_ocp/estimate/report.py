@@ -35,29 +35,23 @@ WEAK = 0.5
 """... weakly identified up to half of it; beyond, the log does not identify it."""
 
 
-def covariance(problem: EstimationProblem, fit: Fit, with_prior: bool = True) -> np.ndarray:
-    """Covariance (p, p) of the scaled parameters ``q = theta / sigma_prior`` at the fit.
-
-    Parameters
-    ----------
-    with_prior : bool
-        Include the prior rows (whether or not the fit had them): the covariance is then
-        always defined, and :func:`identifiability` reads the log's information from it.
-    """
+def covariance(problem: EstimationProblem, fit: Fit) -> np.ndarray:
+    """Posterior covariance (p, p) of the scaled parameters ``q = theta / sigma_prior`` at
+    the fit, with the prior rows (whether or not the fit had them: it is then defined
+    whatever the log says, and :func:`identifiability` reads the log's own information from
+    it). NaN if the KKT matrix is singular (a state that nothing determines: not expected
+    with the start rows of :mod:`chs_ocp.estimate.problem`)."""
     w = ca.MX.sym("w", fit.w.size)
     r = problem.residuals(w)
     g = problem.constraints(w)
     p = problem.n_theta
     jac = ca.Function("jacs", [w], [ca.jacobian(r, w), ca.jacobian(g, w)])
     jr, jg = (ca.sparsify(ca.DM(m)) for m in jac(fit.w))
-    data = problem.n_measurements + problem.n_start
-    if with_prior and jr.size1() == data:  # a fit without prior rows
+    if jr.size1() == problem.n_measurements + problem.n_start:  # a fit without prior rows
         rows = ca.DM(p, fit.w.size)
         for k in range(p):
             rows[k, fit.w.size - p + k] = 1.0
         jr = ca.vertcat(jr, rows)
-    elif not with_prior and jr.size1() > data:
-        jr = jr[:data, :]
     n_w, n_g = fit.w.size, jg.size1()
     kkt = ca.vertcat(ca.horzcat(ca.mtimes(jr.T, jr), jg.T),
                      ca.horzcat(jg, ca.DM(n_g, n_g)))
@@ -65,8 +59,10 @@ def covariance(problem: EstimationProblem, fit: Fit, with_prior: bool = True) ->
     for k in range(p):
         rhs[n_w - p + k, k] = 1.0
     solution = np.asarray(ca.solve(kkt, rhs, "qr"), dtype=float)
-    cov = solution[n_w - p : n_w, :]
-    return 0.5 * (cov + cov.T)
+    cov = 0.5 * (solution[n_w - p : n_w, :] + solution[n_w - p : n_w, :].T)
+    if not np.all(np.isfinite(cov)) or np.any(np.linalg.eigvalsh(cov) <= 0.0):
+        return np.full((p, p), np.nan)
+    return cov
 
 
 @dataclass(frozen=True)
@@ -87,6 +83,8 @@ class Identifiability:
     statements : tuple of str
         Plain sentences: every key the log does not identify and every combination of keys
         that it determines only together.
+    log_information : numpy.ndarray
+        ``F`` itself, shape (p, p).
     """
 
     data_std: np.ndarray
@@ -94,6 +92,7 @@ class Identifiability:
     information: np.ndarray
     directions: np.ndarray
     statements: tuple[str, ...] = field(default=())
+    log_information: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 def _verdict(std: float) -> str:
@@ -114,6 +113,14 @@ def identifiability(keys: tuple[str, ...], cov_with_prior: np.ndarray,
     prior standard deviations, in the keys' units) put the statements in physical units.
     """
     scales = np.ones(len(keys)) if scales is None else np.asarray(scales, dtype=float)
+    if not np.all(np.isfinite(cov_with_prior)):
+        nan = np.full(len(keys), np.nan)
+        return Identifiability(
+            data_std=nan, verdicts=("undetermined",) * len(keys), information=nan,
+            directions=np.full((len(keys), len(keys)), np.nan),
+            statements=("the covariance is not available: the Gauss-Newton KKT matrix is "
+                        "singular at the solution (a state that nothing in the log "
+                        "determines)",), log_information=np.full((len(keys),) * 2, np.nan))
     info = np.linalg.inv(cov_with_prior) - np.eye(len(keys))
     info = 0.5 * (info + info.T)
     values, vectors = np.linalg.eigh(info)
@@ -147,4 +154,5 @@ def identifiability(keys: tuple[str, ...], cov_with_prior: np.ndarray,
                               f"to +- {1 / np.sqrt(value):.2g} only")
             + ", so a change of one can be made up by the other")
     return Identifiability(data_std=data_std, verdicts=verdicts, information=values,
-                           directions=vectors, statements=tuple(statements))
+                           directions=vectors, statements=tuple(statements),
+                           log_information=info)

@@ -34,7 +34,8 @@ from chs_ocp.estimate.log import LogError, RunLog, load_log
 from chs_ocp.estimate.options import EstimationOptions
 from chs_ocp.physics.model import Model, load_model
 from chs_ocp.physics.terrain import FLOOR_KEYS
-from chs_ocp.sim.results import Result, atomic_write_bytes, software_versions
+from chs_ocp.runs.saved import saved_options
+from chs_ocp.sim.results import SUMMARY_FILE, Result, atomic_write_bytes, software_versions
 from chs_ocp.sim.simulate import simulate
 from chs_ocp.viz.estimate import replay_figure, residuals_figure
 from chs_ocp.viz.figure import save_png
@@ -95,11 +96,12 @@ def write_model_file(source: str | os.PathLike, values: dict[str, float], path: 
 
 
 def _replay(model: Model, log: RunLog, x0: np.ndarray) -> Result:
-    """The log's commands (zero-order hold) from ``x0`` on ``model``."""
+    """The log's commands (zero-order hold) from ``x0`` on ``model`` (the simulation's clock
+    starts at 0, the log's at ``t[0]``)."""
     steps = np.diff(log.t)
 
     def command(t: float, x: np.ndarray) -> np.ndarray:
-        k = int(np.searchsorted(log.t, t + 1e-9 * steps.min(), side="right")) - 1
+        k = int(np.searchsorted(log.t, log.t[0] + t + 1e-9 * steps.min(), side="right")) - 1
         return log.u[min(max(k, 0), log.u.shape[0] - 1)]
 
     result = simulate(model, x0, command, log.duration, dt=float(np.min(steps)))
@@ -141,7 +143,9 @@ def _summary(est: Estimate, model_file: str, errors: dict[str, float]) -> dict[s
         "fit": {"status": fit.status, "iterations": fit.iterations,
                 "wall_time_s": fit.wall_time_s, "cost": fit.cost,
                 "noise_ratio": est.noise_ratio, "residual_rms": est.residual_rms,
-                "nodes": int(est.problem.nodes.size), "substeps": est.problem.substeps},
+                "hessian": fit.hessian, "nodes": int(est.problem.nodes.size),
+                "rk4_steps_per_sample": (est.problem.substeps if est.options.integrator == "rk4"
+                                         else None)},
         "replay_max_position_error_m": errors,
         "options": {name: (list(v) if isinstance(v, tuple) else v)
                     for name, v in est.options.__dict__.items()},
@@ -182,12 +186,11 @@ def run_estimate(log_path: str | os.PathLike, out: str | os.PathLike,
     """
     note = note or (lambda text: None)
     log = log_window(load_log(log_path), window)
-    if model_path is None:
-        model_path = _model_of_result(Path(log_path))
-    model = load_model(model_path)
+    model_path, model = _model_for(Path(log_path), model_path)
     if log.n_mbc != model.n_mbc:
-        raise LogError(log.source, "X_1", f"the log has {log.n_mbc} MBCs, the model file "
-                                          f"{model_path} {model.n_mbc}")
+        raise LogError(log.source, f"X_{min(log.n_mbc, model.n_mbc) + 1}",
+                       f"the log has {log.n_mbc} MBCs, the model file {model_path} "
+                       f"{model.n_mbc}")
     note(f"fitting {', '.join(options.keys)} to {log.t.size} samples "
          f"({log.duration:.1f} s) of {log.source}")
     est = estimate(model, log, options)
@@ -195,7 +198,8 @@ def run_estimate(log_path: str | os.PathLike, out: str | os.PathLike,
     out.mkdir(parents=True, exist_ok=True)
     note(f"{est.fit.status} after {est.fit.iterations} iterations, {est.fit.wall_time_s:.1f} s;"
          " replaying the log on both floors")
-    fitted = load_model(model_path, est.overrides())
+    fitted = Model(params=load_model(model_path, est.overrides()).params,
+                   options=model.options)
     x0, fitted_log = est.fit.x[0], est.log  # (without a standstill at the start)
     replays = (_replay(model, fitted_log, x0), _replay(fitted, fitted_log, x0))
     errors = {"file_floor": _position_error(replays[0], fitted_log),
@@ -214,26 +218,40 @@ def run_estimate(log_path: str | os.PathLike, out: str | os.PathLike,
     return est
 
 
-def _model_of_result(directory: Path) -> str:
-    """The model file recorded by the run that wrote ``directory``."""
-    summary = directory / "summary.json"
-    try:
-        metadata = json.loads(summary.read_text()).get("metadata", {})
-    except (OSError, ValueError) as exc:
-        raise InputFileError(str(directory), "", f"give --model: the log's model file is not "
-                                                 f"recorded ({exc})") from None
-    path = metadata.get("model_file")
-    if not path:
-        raise InputFileError(str(directory), "", "give --model: the log does not record its "
-                                                 "model file")
-    if not Path(path).is_file():
-        raise InputFileError(str(directory), "", f"give --model: the log's model file {path} "
-                                                 "is not found from here")
-    return str(path)
+def _model_for(log_path: Path, model_path: str | os.PathLike | None) -> tuple[str, Model]:
+    """The model to fit: the model file (``--model``, default the one the logged run
+    recorded) with the options of the logged run (a tail's rail pose, the traction
+    integral); the run's model overrides are not applied: the floor keys start from the
+    file's values, and the others are the file's."""
+    directory = log_path.parent if log_path.name == "result.npz" else log_path
+    metadata: dict[str, Any] = {}
+    if directory.is_dir():
+        try:
+            metadata = json.loads((directory / SUMMARY_FILE).read_text()).get("metadata", {})
+        except (OSError, ValueError) as exc:
+            raise InputFileError(str(directory), "", f"{SUMMARY_FILE} cannot be read "
+                                                     f"({exc})") from None
+    if model_path is None:
+        model_path = metadata.get("model_file")
+        if not model_path:
+            raise InputFileError(str(log_path), "", "give --model: the log does not record "
+                                                    "its model file")
+        if not Path(model_path).is_file():
+            raise InputFileError(str(log_path), "", f"give --model: the log's model file "
+                                                    f"{model_path} is not found from here")
+    model = load_model(model_path)
+    if metadata:
+        model = Model(params=model.params, options=saved_options(metadata, directory))
+    elif model.params.tail:
+        raise InputFileError(str(log_path), "", f"the model file {model_path} has a tailpiece "
+                                                "(tail = true), whose rail pose a CSV log does "
+                                                "not give: fit a result directory")
+    return str(model_path), model
 
 
 _OPTIONS = {"keys": "--keys", "sigma_position": "--sigma-position",
-            "sigma_heading_deg": "--sigma-heading", "stride": "--stride"}
+            "sigma_heading_deg": "--sigma-heading", "sigma_pig_angle_deg": "--sigma-pig-angle",
+            "sigma_dolly": "--sigma-dolly", "stride": "--stride"}
 """The command-line option of each field of :class:`EstimationOptions` it sets."""
 
 
@@ -255,8 +273,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sigma-heading", type=float, default=defaults.sigma_heading_deg,
                         metavar="DEG", help="noise of the headings [deg] (default: "
                                             "%(default)s)")
+    parser.add_argument("--sigma-pig-angle", type=float, default=defaults.sigma_pig_angle_deg,
+                        metavar="DEG", help="noise of the pig angles [deg] (default: "
+                                            "%(default)s)")
+    parser.add_argument("--sigma-dolly", type=float, default=defaults.sigma_dolly, metavar="M",
+                        help="noise of the dolly positions [m] (default: %(default)s)")
     parser.add_argument("--stride", type=int, default=defaults.stride, metavar="N",
-                        help="log samples per shooting interval (default: %(default)s)")
+                        help="log samples per shooting interval; only the samples at the "
+                             "nodes are fitted (default: %(default)s)")
+    parser.add_argument("--integrator", choices=("rk4", "cvodes"), default=defaults.integrator,
+                        help="integration between samples (default: %(default)s)")
     parser.add_argument("--no-prior", action="store_true",
                         help="no weak prior on the keys (a key the log does not determine "
                              "then makes the problem singular)")
@@ -267,8 +293,10 @@ def estimate_command(args: argparse.Namespace, note: Callable[[str], None]) -> i
     """``chs-ocp estimate``: the exit code (0 converged, 1 the solve did not converge)."""
     try:
         options = EstimationOptions(keys=args.keys, sigma_position=args.sigma_position,
-                                    sigma_heading_deg=args.sigma_heading, stride=args.stride,
-                                    prior=not args.no_prior)
+                                    sigma_heading_deg=args.sigma_heading,
+                                    sigma_pig_angle_deg=args.sigma_pig_angle,
+                                    sigma_dolly=args.sigma_dolly, stride=args.stride,
+                                    integrator=args.integrator, prior=not args.no_prior)
     except ParameterError as exc:
         option = _OPTIONS.get(exc.fields[0] if exc.fields else "", "")
         detail = str(exc).partition(": ")[2] or str(exc)

@@ -11,7 +11,7 @@ from chs_ocp.config.model_file import params_from_dict
 from chs_ocp.physics.model import Model, ModelOptions
 from chs_ocp.sim.results import SUMMARY_FILE, Result
 
-__all__ = ["format_value", "saved_model", "summary_table"]
+__all__ = ["format_value", "saved_model", "saved_options", "summary_table"]
 
 
 def saved_model(result: Result, directory: Path) -> Model:
@@ -21,10 +21,10 @@ def saved_model(result: Result, directory: Path) -> Model:
         raise InputFileError(str(directory / SUMMARY_FILE), "metadata.model", "missing")
     params = params_from_dict(metadata["model"],
                               source=str(metadata.get("model_file", "<summary>")))
-    return Model(params=params, options=_saved_options(metadata, directory))
+    return Model(params=params, options=saved_options(metadata, directory))
 
 
-def _saved_options(metadata: dict, directory: Path) -> ModelOptions:
+def saved_options(metadata: dict, directory: Path) -> ModelOptions:
     """The model options stored in ``metadata["model_options"]`` (defaults if absent).
 
     Lists (JSON) become tuples (e.g. ``tail_rail``); keys the current
