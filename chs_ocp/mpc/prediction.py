@@ -34,6 +34,7 @@ from chs_ocp.mpc.dynamic_model import dynamic_step
 from chs_ocp.mpc.kinematic_model import KinematicParams, kinematic_step
 from chs_ocp.physics.free_body import free_body_dae, residual_rows, unknown_scales
 from chs_ocp.physics.model import Model
+from chs_ocp.sim.collocation import Radau
 
 __all__ = ["DynamicPrediction", "KinematicPrediction", "NodeRows", "slip_limit",
            "traction_usage"]
@@ -173,9 +174,7 @@ class DynamicPrediction:
         self.n_w = self._w_scale.size
         self.n_extra = self.degree * (self.n_state + self.n_w)
         self.n_gap, self.n_path = self.n_state, self.n_extra
-        self._tau = np.asarray(ca.collocation_points(self.degree, "radau"))
-        c_mat, d_vec, _ = ca.collocation_coeff(list(self._tau))
-        self._c, self._d = np.array(c_mat), np.array(d_vec).ravel()
+        self._radau = Radau(self.degree)
         self.pose_cols = np.concatenate([np.arange(6 * i, 6 * i + 3) for i in range(n)])
         self.slip_cols = model.n_plant + np.arange(2 * n)
         terrain, track = model.params.terrain, model.params.mbcs[0]
@@ -214,15 +213,12 @@ class DynamicPrediction:
         """Continuity (the gap, ``q_next`` minus the polynomial's end) and collocation
         equations of one period (scaled)."""
         xc, wc = self._split(c)
-        s, h = self.scale, self.period
-        points = [q, *xc]
+        s = self.scale
+        rates = [self._held * self.dae.rhs(x * s, u, w) / s for x, w in zip(xc, wc, strict=True)]
+        end, slopes = self._radau.equations(q, xc, rates, self.period)
         rows = []
-        for j in range(self.degree):
-            slope = sum(self._c[r, j] * points[r] for r in range(self.degree + 1))
-            x_j = xc[j] * s
-            rows.append(slope - h * self._held * self.dae.rhs(x_j, u, wc[j]) / s)
-            rows.append(self.dae.alg(x_j, u, wc[j]))
-        end = sum(self._d[r] * points[r] for r in range(self.degree + 1))
+        for slope, x, w in zip(slopes, xc, wc, strict=True):
+            rows += [slope, self.dae.alg(x * s, u, w)]
         return q_next - end, ca.vertcat(*rows)
 
     def stage_function(self) -> ca.Function:
@@ -250,7 +246,7 @@ class DynamicPrediction:
 
     def extra_guess(self, q: np.ndarray, u: np.ndarray, q_next: np.ndarray) -> np.ndarray:
         """Collocation states interpolated between the nodes, the chain's unknowns there."""
-        xc = [(1.0 - t) * q + t * q_next for t in self._tau]
+        xc = self._radau.interpolate(q, q_next)
         wc = [np.asarray(self.dae.guess(x * self.scale, u)).ravel() for x in xc]
         return np.concatenate(xc + wc)
 

@@ -33,7 +33,9 @@ class FreeBodyDAE(NamedTuple):
     """``dx/dt = rhs(x, u, w)``, ``0 = alg(x, u, w)``, ``w = guess(x, u)`` (SX Functions).
 
     ``x`` is the model state (nx,), ``u`` the track speeds (2N,) [m/s], ``w`` the scaled
-    unknowns of the chain's system (:func:`unknown_scales`).
+    unknowns of the chain's system (:func:`unknown_scales`). A model with free floor keys
+    (:class:`chs_ocp.physics.chain.ChainOptions` ``free_floor``) gives every function a last
+    input ``floor``, the values of those keys.
     """
 
     rhs: ca.Function
@@ -69,9 +71,11 @@ def free_body_dae(model: Model, rows: np.ndarray) -> FreeBodyDAE:
     ----------
     model : Model
         The train (either formulation; relaxed: its slip, filter and bristle rates are taken
-        at the algebraic normal forces ``N``).
+        at the algebraic normal forces ``N``). With free floor keys (``model.options
+        .free_floor``) the DAE's functions take them as a last input ``floor``.
     rows : numpy.ndarray
-        Divisors of the residual's rows (:func:`residual_rows`).
+        Divisors of the residual's rows (:func:`residual_rows`, of the model with its floor
+        fixed).
 
     Returns
     -------
@@ -83,22 +87,25 @@ def free_body_dae(model: Model, rows: np.ndarray) -> FreeBodyDAE:
     x = ca.SX.sym("x", model.nx)
     u = ca.SX.sym("u", model.nu)
     w = ca.SX.sym("w", scale.size)
+    free = model.options.free_floor
+    floor = [ca.SX.sym("floor", len(free))] if free else []
     unknowns = w * scale
     normal = ca.vertcat(*[unknowns[9 * j + 7] for j in range(params.n_pig)])
     eps = 0.0 if model.options.exact else params.smoothing.force
     if model.relaxed:  # the bristle capacities take |N| itself; the matrix has no friction
-        lhs, rhs = fns.system(x, u, ca.DM.zeros(normal.numel()), smooth.abs_(normal, eps))
+        lhs, rhs = fns.system(x, u, ca.DM.zeros(normal.numel()), smooth.abs_(normal, eps),
+                                *floor)
     else:
         slope = smooth.abs_slope(normal, eps)
-        lhs, rhs = fns.system(x, u, slope, smooth.abs_(normal, eps) - slope * normal)
+        lhs, rhs = fns.system(x, u, slope, smooth.abs_(normal, eps) - slope * normal, *floor)
     residual = (ca.mtimes(lhs, unknowns) - rhs) / rows
     rates = []
     for j in range(n):
         rates += [*mbc.pose_rates(x[6 * j + 2], x[6 * j + 3 : 6 * j + 6]),
                   unknowns[9 * j : 9 * j + 3]]
-    extra = fns.extra_rates(x, u, smooth.abs_(normal, eps))  # relaxed, at the unknown N
-    xdot = model.dynamics()(x, u)
-    out = model.outputs()(x=x, u=u)
+    extra = fns.extra_rates(x, u, smooth.abs_(normal, eps), *floor)  # relaxed, at the unknown N
+    xdot = model.dynamics()(x, u, *floor)
+    out = model.outputs()(x=x, u=u, **({"floor": floor[0]} if free else {}))
     parts = []
     for j in range(n):
         parts.append(xdot[6 * j + 3 : 6 * j + 6])
@@ -109,11 +116,12 @@ def free_body_dae(model: Model, rows: np.ndarray) -> FreeBodyDAE:
             parts.append(out[f"N_{dolly}"])
             if f"T_{dolly}" in out:
                 parts.append(out[f"T_{dolly}"])
-    names = ["x", "u", "w"]
+    floor_name = ["floor"] if free else []
+    names = ["x", "u", "w", *floor_name]
     return FreeBodyDAE(
-        rhs=ca.Function("free_body_rhs", [x, u, w], [ca.vertcat(*rates, extra)], names,
+        rhs=ca.Function("free_body_rhs", [x, u, w, *floor], [ca.vertcat(*rates, extra)], names,
                         ["xdot"]),
-        alg=ca.Function("free_body_alg", [x, u, w], [residual], names, ["res"]),
-        guess=ca.Function("free_body_guess", [x, u], [ca.vertcat(*parts) / scale],
-                          ["x", "u"], ["w"]),
+        alg=ca.Function("free_body_alg", [x, u, w, *floor], [residual], names, ["res"]),
+        guess=ca.Function("free_body_guess", [x, u, *floor], [ca.vertcat(*parts) / scale],
+                          ["x", "u", *floor_name], ["w"]),
     )
