@@ -6,8 +6,9 @@ The log: one MBC starting and making two turns over 12 s, sampled at 0.1 s, on a
 (``mu_y`` 0.62, ``phi`` 26 deg, ``K`` 0.03 m) other than the model file's (0.5, 30, 0.025);
 noise 1 cm on the positions and 0.2 deg on the headings, one seed per case. Rows:
 
-- ``chs-ocp estimate`` (:func:`chs_ocp.estimate.fit.estimate`): multiple shooting, Gauss-Newton
-  IPOPT, covariance from its KKT matrix;
+- ``chs-ocp estimate`` (:func:`chs_ocp.estimate.fit.estimate`): multiple shooting with RK4
+  (the default for one MBC) and Radau collocation of the free-body DAE (the default for a
+  train), Gauss-Newton IPOPT, covariance from its KKT matrix;
 - the peer: ``scipy.optimize.least_squares`` on the same residuals as functions of the keys
   alone, each evaluation a simulation of the log's commands by ``chs.simulate`` (CVODES) from
   the true initial state (a peer that is told where the train starts), the Jacobian by
@@ -32,7 +33,7 @@ from scipy.optimize import least_squares
 
 from chs_ocp.estimate.fit import Z95, estimate
 from chs_ocp.estimate.log import RunLog, log_from_result
-from chs_ocp.estimate.options import EstimationOptions
+from chs_ocp.estimate.options import EstimationOptions, key_range
 from chs_ocp.physics.model import load_model
 from chs_ocp.sim.integrators import SimOptions
 from chs_ocp.sim.simulate import simulate
@@ -74,15 +75,17 @@ def _noisy(log: RunLog, seed: int) -> RunLog:
     return RunLog(log.t, log.u, poses, source=f"seed {seed}")
 
 
-def _ours(log: RunLog) -> tuple[bool, np.ndarray, np.ndarray]:
+def _ours(log: RunLog, integrator: str) -> tuple[bool, np.ndarray, np.ndarray]:
     options = EstimationOptions(keys=tuple(TRUE), sigma_position=SIGMA_POSITION,
-                                sigma_heading_deg=SIGMA_HEADING_DEG, stride=2)
+                                sigma_heading_deg=SIGMA_HEADING_DEG, stride=2,
+                                integrator=integrator)
     est = estimate(load_model(MODEL), log, options)
     return est.success, est.values, est.std
 
 
 def _peer(log: RunLog, x0: np.ndarray) -> tuple[bool, np.ndarray, np.ndarray]:
-    """Single shooting over the keys with scipy's trust-region least squares."""
+    """Single shooting over the keys with scipy's trust-region least squares (bounded to the
+    keys' plausible ranges)."""
     keys = tuple(TRUE)
     start = np.array([getattr(load_model(MODEL).params.terrain, k.removeprefix("terrain."))
                       for k in keys])
@@ -90,14 +93,18 @@ def _peer(log: RunLog, x0: np.ndarray) -> tuple[bool, np.ndarray, np.ndarray]:
 
     def residuals(q: np.ndarray) -> np.ndarray:
         model = load_model(MODEL, {k: float(v) for k, v in zip(keys, q * start, strict=True)})
-        result = simulate(model, model.extend(x0[:6], np.zeros(2)),
-                          np.vstack([log.u, log.u[-1]]), float(log.t[-1]), dt=0.1)
+        result = simulate(model, model.extend(x0[:6], np.zeros(2)), log.u, log.duration,
+                          dt=0.1)
         if result.t.size != log.t.size:
             return np.full(3 * log.t.size, 1e3)
         return ((result.x[:, :3] - log.poses) / weights).ravel()
 
+    # within the keys' plausible ranges, as the project's fit (a model file outside them
+    # does not load)
+    bounds = np.array([key_range(k) for k in keys]).T / start
     fit = least_squares(residuals, np.ones(len(keys)), x_scale=np.ones(len(keys)),
-                        diff_step=1e-6, xtol=1e-10, ftol=1e-10, max_nfev=200)
+                        bounds=(bounds[0], bounds[1]), diff_step=1e-6, xtol=1e-10,
+                        ftol=1e-10, max_nfev=200)
     cov = np.linalg.pinv(fit.jac.T @ fit.jac)
     return bool(fit.success), fit.x * start, np.sqrt(np.diag(cov)) * start
 
@@ -123,7 +130,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     args = parser.parse_args(argv)
     seeds = range(4 if args.quick else args.seeds)
     log, x0 = _log()
-    methods = {"chs-ocp estimate (multiple shooting, GN)": _ours,
+    methods = {"chs-ocp estimate (multiple shooting, RK4, GN)": lambda n: _ours(n, "rk4"),
+               "chs-ocp estimate (Radau collocation, GN)": lambda n: _ours(n, "collocation"),
                "scipy least_squares (single shooting, FD)": lambda noisy: _peer(noisy, x0)}
     results: dict[str, tuple[list, list]] = {name: ([], []) for name in methods}
     for seed in seeds:  # interleaved: both methods on every seed in turn

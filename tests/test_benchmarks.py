@@ -196,3 +196,17 @@ def test_bench_sweep_quick(bench, tmp_path):
                                            "Dask, separate scheduler + 2 workers"]
     assert all(r["cases"] == 4 and r["wall_s"] > 0 for r in rows)
     check_outputs(tmp_path, "sweep", {"wall_s", "speedup_vs_loop", "overhead_per_case_s"})
+
+
+@pytest.mark.slow
+def test_bench_estimate_quick(bench, tmp_path):
+    """Four noisy seeds through chs-ocp estimate (RK4 shooting and collocation) and scipy's
+    least_squares side by side."""
+    rows = bench("bench_estimate").main(["--quick", "--out", str(tmp_path)])
+    assert [r["method"].split(" (")[0] for r in rows] == ["chs-ocp estimate",
+                                                          "chs-ocp estimate",
+                                                          "scipy least_squares"]
+    assert all(r["cases"] == 4 and 0 <= r["converged"] <= 4 and r["median_s"] > 0
+               for r in rows)
+    assert rows[0]["converged"] == 4 and rows[1]["converged"] == 4
+    check_outputs(tmp_path, "estimate", {"coverage_mu_y", "z_rms", "median_s"})

@@ -4,6 +4,7 @@ log cannot identify, and bad logs."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -98,18 +99,64 @@ def test_a_floor_key_that_is_not_one_is_refused():
         model.with_options(free_floor=("mass",))
 
 
-def test_noise_free_log_gives_the_true_floor(turn_log, model):
+NOISE_FREE = EstimationOptions(keys=KEYS, sigma_position=0.001, sigma_heading_deg=0.05,
+                               stride=2, prior=False)
+"""Options of the fits of the noise-free log: small declared noise, no prior."""
+
+
+@pytest.fixture(scope="module")
+def noise_free_fit(turn_log, model):
+    """The RK4 fit of the noise-free log (the default for one MBC)."""
+    return estimate(model, turn_log, NOISE_FREE)
+
+
+def test_noise_free_log_gives_the_true_floor(noise_free_fit):
     """Without noise and without the prior the fit returns the floor that made the log, to
     1e-4 relative (the RK4 flow against CVODES' log is the only difference)."""
-    options = EstimationOptions(keys=KEYS, sigma_position=0.001, sigma_heading_deg=0.05,
-                                stride=2, prior=False)
-    est = estimate(model, turn_log, options)
+    est = noise_free_fit
+    assert est.problem.method == "rk4"
     assert est.success, est.fit.status
     truth = np.array(list(TRUE.values()))
     np.testing.assert_allclose(est.values, truth, rtol=1e-4)
     assert np.all(np.abs(est.file_values - truth) / truth > 0.15)  # it did have to move
     assert est.identifiability.verdicts == ("identified",) * 3
     assert est.noise_ratio < 0.05  # residuals far below the declared noise: no noise
+
+
+def test_collocation_gives_the_true_floor_and_the_shooting_fits_uncertainty(
+        turn_log, model, noise_free_fit):
+    """Radau collocation of the free-body DAE (4 points per sample) instead of RK4 shooting:
+    the noise-free log's floor to 1e-4 relative, and standard errors as those of the RK4
+    fit (two transcriptions of one least-squares problem)."""
+    est = estimate(model, turn_log, dataclasses.replace(NOISE_FREE, integrator="collocation"))
+    assert est.success, est.fit.status
+    assert est.problem.method == "collocation" and est.problem.n_extra > 0
+    truth = np.array(list(TRUE.values()))
+    np.testing.assert_allclose(est.values, truth, rtol=1e-4)
+    np.testing.assert_allclose(est.std, noise_free_fit.std, rtol=0.02)
+
+
+@pytest.mark.slow
+def test_a_three_mbc_log_gives_the_true_floor():
+    """A 6 s log of the 3-MBC train, each MBC turning in turn: collocation (the default for a
+    train) recovers the floor that made it to 1e-4 relative (the chain's pins and dollies
+    between the MBCs, eqs. 4.30-4.51)."""
+    plant = load_model(THREE, TRUE)
+    dt, t_final = 0.1, 6.0
+    t = np.arange(round(t_final / dt)) * dt
+    u = np.full((t.size, 6), 0.5)
+    for j, start in enumerate((2.0, 3.0, 4.0)):
+        u[t >= start, 2 * j : 2 * j + 2] = [0.7, 0.35]
+    result = simulate(plant, plant.initial_state(), u, t_final, dt=dt,
+                      options=SimOptions(reltol=1e-10, abstol=1e-10))
+    assert result.success
+    options = EstimationOptions(keys=KEYS, sigma_position=0.001, sigma_heading_deg=0.05,
+                                prior=False)
+    est = estimate(load_model(THREE), log_from_result(result), options)
+    assert est.success, est.fit.status
+    assert est.problem.method == "collocation"
+    np.testing.assert_allclose(est.values, np.array(list(TRUE.values())), rtol=1e-4)
+    assert est.identifiability.verdicts == ("identified",) * 3
 
 
 def _coverage(log: RunLog, model, seeds: range) -> tuple[np.ndarray, np.ndarray]:

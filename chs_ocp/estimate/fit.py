@@ -132,7 +132,7 @@ def estimate(model: Model, log: RunLog, options: EstimationOptions,
         log = log.moving(3.0 * options.sigma_position + REST_DISTANCE)
     problem = build_problem(model, log, options)
     fit = solve(problem, model, log, theta0)
-    if options.integrator == "rk4" and fit.success:  # steps chosen at the file's floor
+    if problem.method == "rk4" and fit.success:  # steps chosen at the file's floor
         nodes = problem.nodes
         needed = rk4_substeps(dynamics_at(model, options, fit.theta), fit.x,
                               log.u[np.minimum(nodes, log.u.shape[0] - 1)],

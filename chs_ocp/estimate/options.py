@@ -79,8 +79,17 @@ class EstimationOptions:
         A weak Gaussian prior on every key, centred on the model file's value with a quarter
         of the key's usual range as standard deviation: keeps the problem well posed when
         the log says nothing about a key, which is then reported as such.
-    integrator : {"rk4", "cvodes"}
-        How the model is integrated between samples.
+    integrator : {"auto", "rk4", "cvodes", "collocation"}
+        How the model is carried between samples: RK4 steps or CVODES on the chain's
+        explicit ``f`` (multiple shooting), or Radau collocation of its free-body DAE
+        (:mod:`chs_ocp.estimate.collocation`; the collocation states are variables).
+        ``"auto"`` (:meth:`method`): RK4 for one MBC; collocation for a train, whose fast
+        lateral and dolly modes (about 86 1/s, 3 MBCs) ask RK4 for 34 steps per 0.1 s
+        sample, each through the sparse solve of the chain's ``f`` (a 6 s log of 3 MBCs:
+        over 20 minutes, against 40 s by collocation). On noisy single-MBC logs the RK4
+        fit converges in fewer iterations (45 against 100-140 on the tests' turn).
+    collocation_degree : int
+        Radau points per log sample (``"collocation"``).
     max_iter : int
         Iteration limit of the Gauss-Newton interior-point solve.
     tol : float
@@ -105,9 +114,14 @@ class EstimationOptions:
                              "start says nothing about the floor)", default=True)
     prior: bool = option("weak prior on every key (a quarter of its usual range)",
                          default=True)
-    integrator: Literal["rk4", "cvodes"] = choice(
+    integrator: Literal["auto", "rk4", "cvodes", "collocation"] = choice(
         "integration of the model between samples: rk4 (fixed steps, rho h <= 1/4, "
-        "symbolic derivatives) or cvodes (adaptive, tolerance 1e-8: slower)", default="rk4")
+        "symbolic derivatives), cvodes (adaptive, tolerance 1e-8: slower), collocation "
+        "(Radau IIA of the chain's free-body DAE, one element per sample: L-stable) or auto "
+        "(rk4 for one MBC, collocation for a train)", default="auto")
+    collocation_degree: int = integer("Radau points per log sample (integrator = "
+                                      "collocation; 4: below 1e-4 of the keys on a "
+                                      "noise-free log)", default=4, ge=1, le=5)
     max_iter: int = integer("iteration limit of the solve", default=100, ge=1, le=10_000)
     tol: float = quantity("-", "tolerance of the solve (IPOPT tol)", default=1e-8, gt=0.0,
                           le=1.0, usual=(1e-12, 1e-3))
@@ -131,6 +145,13 @@ class EstimationOptions:
         if len(set(keys)) != len(keys):
             raise ValueError(f"a key is given twice: {', '.join(keys)}")
         return keys
+
+    def method(self, n_mbc: int) -> str:
+        """The integrator used for a train of ``n_mbc`` MBCs: ``integrator``, with
+        ``"auto"`` resolved (``"rk4"`` for one MBC, ``"collocation"`` for more)."""
+        if self.integrator != "auto":
+            return self.integrator
+        return "rk4" if n_mbc == 1 else "collocation"
 
     @property
     def floor_keys(self) -> tuple[str, ...]:

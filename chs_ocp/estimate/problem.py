@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from chs_ocp.config.params import SPEED_MAX
+from chs_ocp.estimate.collocation import CollocatedFlow
 from chs_ocp.estimate.log import LogError, RunLog
 from chs_ocp.estimate.options import EstimationOptions, key_range, prior_scale
 from chs_ocp.physics import mbc
@@ -95,14 +96,26 @@ class EstimationProblem:
     sigmas : numpy.ndarray
         The channels' noise standard deviations (m, rad), shape (m,).
     substeps : int
-        RK4 steps per log sample (``integrator = "rk4"``).
+        RK4 steps per log sample (``integrator = "rk4"``; 0 with ``"collocation"``).
     interval : casadi.Function
         ``z_next = interval(z, U, H, q)``: one shooting interval in scaled variables, with the
-        interval's commands ``U`` (2N, stride) and steps ``H`` (stride,) [s].
+        interval's commands ``U`` (2N, stride) and steps ``H`` (stride,) [s]; with
+        ``"collocation"``, ``(z_next, rows) = interval(z, U, H, q, c)``
+        (:class:`chs_ocp.estimate.collocation.CollocatedFlow`).
     commands : numpy.ndarray
         ``U`` of every interval side by side, shape (2N, M stride).
     steps : numpy.ndarray
         ``H`` of every interval as columns, shape (stride, M).
+    method : str
+        ``"rk4"``, ``"cvodes"`` or ``"collocation"`` (:meth:`EstimationOptions.method`).
+    n_extra : int
+        Variables of every interval besides its node (the collocation states and the chain's
+        unknowns; 0 for the shooting integrators): ``w = [z_0 .. z_M, c_0 .. c_M-1, q]``.
+    extra_bounds : numpy.ndarray
+        Scaled bounds of one interval's variables, shape (n_extra, 2).
+    propagate : callable
+        ``(x_end, c) = propagate(x, U, H, theta)``: one interval from the state ``x`` [SI]
+        at the keys ``theta``, with its variables ``c`` (a first guess).
     """
 
     solver: ca.Function
@@ -122,13 +135,19 @@ class EstimationProblem:
     interval: ca.Function
     commands: np.ndarray
     steps: np.ndarray
+    method: str
+    n_extra: int
+    extra_bounds: np.ndarray
+    propagate: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+                        tuple[np.ndarray, np.ndarray]]
 
-    def first_guess(self, model: Model, log: RunLog) -> np.ndarray:
+    def first_guess(self, model: Model, log: RunLog) -> tuple[np.ndarray, np.ndarray]:
         """Node states (M + 1, nx) to start from: :func:`initial_nodes`, with the extra
         states (slips, filters, bristles) of every node after the first carried over the
         interval before it on the model file's floor (their fixed point, which
         :func:`initial_nodes` assumes, is far off while the tracks start or stop), and no
-        slip at the first node."""
+        slip at the first node; and the intervals' variables (M, n_extra) of that
+        propagation."""
         guess = initial_nodes(model, log, self.nodes)
         plant, stride = model.n_plant, self.steps.shape[0]
         first = guess[0, :plant]  # the first node: no slip (tracks at their ground speeds)
@@ -137,13 +156,13 @@ class EstimationProblem:
             vx, omega = first[6 * j + 3], first[6 * j + 5]
             ground += [vx + 0.5 * params.tread * omega, vx - 0.5 * params.tread * omega]
         guess[0] = model.extend(first, np.array(ground))
-        q = self.theta_file / self.theta_scales
+        extras = np.zeros((guess.shape[0] - 1, self.n_extra))
         for k in range(1, guess.shape[0]):
-            z = np.asarray(self.interval(guess[k - 1] / self.x_scales,
-                                         self.commands[:, (k - 1) * stride : k * stride],
-                                         self.steps[:, k - 1], q), dtype=float).ravel()
-            guess[k, plant:] = (z * self.x_scales)[plant:]
-        return guess
+            end, extras[k - 1] = self.propagate(
+                guess[k - 1], self.commands[:, (k - 1) * stride : k * stride],
+                self.steps[:, k - 1], self.theta_file)
+            guess[k, plant:] = end[plant:]
+        return guess, extras
 
     @property
     def nx(self) -> int:
@@ -156,13 +175,27 @@ class EstimationProblem:
     def split(self, w) -> tuple[np.ndarray, np.ndarray]:
         """Node states (M + 1, nx) and parameters (p,) of the variable vector ``w``."""
         w = np.asarray(w, dtype=float).ravel()
-        z = w[: -self.n_theta].reshape(-1, self.nx)
+        z = w[: self.nodes.size * self.nx].reshape(-1, self.nx)
         return z * self.x_scales, w[-self.n_theta:] * self.theta_scales
 
-    def pack(self, x: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """The variable vector of node states (M + 1, nx) and parameters (p,)."""
+    def pack(self, x: np.ndarray, theta: np.ndarray,
+             extras: np.ndarray | None = None) -> np.ndarray:
+        """The variable vector of node states (M + 1, nx), the intervals' variables
+        (M, n_extra; default zeros) and parameters (p,)."""
+        if extras is None:
+            extras = np.zeros((self.nodes.size - 1) * self.n_extra)
         return np.concatenate([(np.asarray(x) / self.x_scales).ravel(),
+                               np.asarray(extras, dtype=float).ravel(),
                                np.asarray(theta) / self.theta_scales])
+
+    def variable_bounds(self, model: Model) -> np.ndarray:
+        """Scaled bounds (n_w, 2) of the variables: :func:`state_bounds` at the nodes, the
+        intervals' :attr:`extra_bounds`, the keys' plausible ranges."""
+        n_int = self.nodes.size - 1
+        return np.vstack([np.tile(state_bounds(model) / self.x_scales[:, None],
+                                  (self.nodes.size, 1)),
+                          np.tile(self.extra_bounds, (n_int, 1)),
+                          self.bounds / self.theta_scales[:, None]])
 
 
 @dataclass(frozen=True)
@@ -235,7 +268,7 @@ def _measurements(model: Model, log: RunLog, options: EstimationOptions):
     return h, np.array(sigmas), tuple(names), np.column_stack(columns)
 
 
-def _flow(model: Model, options: EstimationOptions, substeps: int) -> ca.Function:
+def _flow(model: Model, options: EstimationOptions, substeps: int, method: str) -> ca.Function:
     """``x+ = step(x, u, p)`` over one log sample: ``dx/ds = h f(x, u, theta)``, ``s in
     [0, 1]``, ``p = [h, theta]``; CVODES, or ``substeps`` RK4 steps (expanded to SX)."""
     free = model.with_options(free_floor=options.floor_keys)
@@ -243,13 +276,28 @@ def _flow(model: Model, options: EstimationOptions, substeps: int) -> ca.Functio
     x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
     p = ca.SX.sym("p", 1 + len(options.keys))
     dae = {"x": x, "u": u, "p": p, "ode": p[0] * f(x, u, p[1:])}
-    if options.integrator == "cvodes":
+    if method == "cvodes":
         return ca.integrator("log_step", "cvodes", dae, 0.0, 1.0,
                              {"reltol": _INTEGRATOR_TOL, "abstol": _INTEGRATOR_TOL,
                               "max_num_steps": 100_000, "disable_internal_warnings": True})
     rk = ca.integrator("log_step", "rk", dae, 0.0, 1.0,
                        {"number_of_finite_elements": substeps, "simplify": True})
     return rk.expand()
+
+
+def _shooting_interval(step: ca.Function, stride: int, x_scales: np.ndarray,
+                       theta_scales: np.ndarray) -> ca.Function:
+    """``z_next = interval(z, U, H, q)``: ``stride`` steps of ``step`` (:func:`_flow`) in
+    scaled variables (MX, so that CVODES is called, not inlined)."""
+    nx, p = x_scales.size, theta_scales.size
+    nu = step.size1_in("u")
+    z_in, q_in = ca.MX.sym("z", nx), ca.MX.sym("q", p)
+    u_in, h_in = ca.MX.sym("u", nu, stride), ca.MX.sym("h", stride)
+    theta = q_in * theta_scales
+    state = z_in * x_scales
+    for i in range(stride):
+        state = step(x0=state, u=u_in[:, i], p=ca.vertcat(h_in[i], theta))["xf"]
+    return ca.Function("interval", [z_in, u_in, h_in, q_in], [state / x_scales])
 
 
 def _start_velocities(model: Model, log: RunLog, first: np.ndarray,
@@ -353,37 +401,48 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
                                        "needed")
     guess = initial_nodes(model, log, nodes)
     theta_file = np.array([getattr(model.params.terrain, k) for k in options.floor_keys])
-    substeps = rk4_substeps(dynamics_at(model, options, theta_file if theta is None else theta),
-                            guess, log.u[np.minimum(nodes, log.u.shape[0] - 1)],
-                            float(np.max(np.diff(log.t))))
-    step = _flow(model, options, substeps)
-    nx, nu, p = model.nx, model.nu, len(options.keys)
+    nx, p = model.nx, len(options.keys)
     x_scales = model.state_scales()
     theta_scales = np.array([prior_scale(k) for k in options.keys])
-
-    # one shooting interval: `stride` steps of the log (MX, so CVODES is called, not inlined)
-    z_in, q_in = ca.MX.sym("z", nx), ca.MX.sym("q", p)
-    u_in, h_in = ca.MX.sym("u", nu, stride), ca.MX.sym("h", stride)
-    theta = q_in * theta_scales
-    state = z_in * x_scales
-    for i in range(stride):
-        state = step(x0=state, u=u_in[:, i], p=ca.vertcat(h_in[i], theta))["xf"]
-    interval = ca.Function("interval", [z_in, u_in, h_in, q_in], [state / x_scales])
     n_int = nodes.size - 1
     u_blocks = np.hstack([log.u[nodes[k] : nodes[k] + stride].T for k in range(n_int)])
     h_blocks = np.column_stack([np.diff(log.t[nodes[k] : nodes[k] + stride + 1])
                                 for k in range(n_int)])  # (stride, M)
-    w = ca.MX.sym("w", (n_int + 1) * nx + p)
-    z = ca.reshape(w[: -p], nx, n_int + 1)
+    method = options.method(model.n_mbc)
+    if method == "collocation":
+        flow = CollocatedFlow(model, options.floor_keys, options.collocation_degree, stride,
+                              x_scales, theta_scales)
+        interval, n_extra, substeps = flow.interval, flow.n_extra, 0
+        propagate, extra_bounds = flow.propagate, flow.bounds(
+            state_bounds(model) / x_scales[:, None])
+    else:
+        substeps = rk4_substeps(
+            dynamics_at(model, options, theta_file if theta is None else theta), guess,
+            log.u[np.minimum(nodes, log.u.shape[0] - 1)], float(np.max(np.diff(log.t))))
+        interval = _shooting_interval(_flow(model, options, substeps, method), stride,
+                                      x_scales, theta_scales)
+        n_extra, extra_bounds = 0, np.zeros((0, 2))
+
+        def propagate(x, u, h, theta):
+            z = interval(x / x_scales, u, h, theta / theta_scales)
+            return np.asarray(z, dtype=float).ravel() * x_scales, np.zeros(0)
+
+    n_z = (n_int + 1) * nx
+    w = ca.MX.sym("w", n_z + n_int * n_extra + p)
+    z = ca.reshape(w[:n_z], nx, n_int + 1)
     q = w[-p:]
     mapped = interval.map(n_int, "thread", 2)
-    ends = mapped(z[:, :-1], ca.DM(u_blocks), ca.DM(h_blocks), ca.repmat(q, 1, n_int))
-    gaps = ca.vec(z[:, 1:] - ends)
+    args = [z[:, :-1], ca.DM(u_blocks), ca.DM(h_blocks), ca.repmat(q, 1, n_int)]
+    if n_extra:  # collocation: the interval's variables, and its collocation rows
+        ends, rows = mapped(*args, ca.reshape(w[n_z : n_z + n_int * n_extra], n_extra, n_int))
+        gaps = ca.vertcat(ca.vec(z[:, 1:] - ends), ca.vec(rows))
+    else:
+        gaps = ca.vec(z[:, 1:] - mapped(*args))
 
     # the residuals in SX (cheap: poses, and the pig angles / dollies they imply)
     h, sigmas, channels, y = _measurements(model, log, options)
     ws = ca.SX.sym("w", w.numel())
-    zs = ca.reshape(ws[: -p], nx, n_int + 1)
+    zs = ca.reshape(ws[:n_z], nx, n_int + 1)
     meas = h.map(n_int + 1)(zs * ca.DM(x_scales))
     resid = [ca.vec((meas - ca.DM(y[nodes].T)) / ca.DM(sigmas))]
     # the start: the first node's body velocities near those of the logged poses (without
@@ -431,7 +490,8 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
         bounds=bounds, n_measurements=int(sigmas.size * nodes.size),
         n_start=sum(row.numel() for row in start_rows), channels=channels,
         sigmas=sigmas, substeps=substeps, interval=interval, commands=u_blocks,
-        steps=h_blocks)
+        steps=h_blocks, method=method, n_extra=n_extra, extra_bounds=extra_bounds,
+        propagate=propagate)
 
 
 def solve(problem: EstimationProblem, model: Model, log: RunLog,
@@ -443,12 +503,11 @@ def solve(problem: EstimationProblem, model: Model, log: RunLog,
     """
     tic = time.perf_counter()
     theta0 = problem.theta_file if theta0 is None else np.asarray(theta0, dtype=float)
-    w0 = problem.pack(problem.first_guess(model, log), theta0)
-    n_nodes = problem.nodes.size
-    states = np.tile(state_bounds(model) / problem.x_scales[:, None], (n_nodes, 1))
-    w0[: -problem.n_theta] = np.clip(w0[: -problem.n_theta], states[:, 0], states[:, 1])
-    lbx = np.concatenate([states[:, 0], problem.bounds[:, 0] / problem.theta_scales])
-    ubx = np.concatenate([states[:, 1], problem.bounds[:, 1] / problem.theta_scales])
+    nodes0, extras0 = problem.first_guess(model, log)
+    w0 = problem.pack(nodes0, theta0, extras0)
+    bounds = problem.variable_bounds(model)
+    lbx, ubx = bounds[:, 0], bounds[:, 1]
+    w0 = np.clip(w0, lbx, ubx)
     solver, iterations, hessian = problem.solver, 0, "gauss-newton"
     with interruptible():
         sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)

@@ -144,8 +144,9 @@ def _summary(est: Estimate, model_file: str, errors: dict[str, float]) -> dict[s
                 "wall_time_s": fit.wall_time_s, "cost": fit.cost,
                 "noise_ratio": est.noise_ratio, "residual_rms": est.residual_rms,
                 "hessian": fit.hessian, "nodes": int(est.problem.nodes.size),
-                "rk4_steps_per_sample": (est.problem.substeps if est.options.integrator == "rk4"
-                                         else None)},
+                "rk4_steps_per_sample": (est.problem.substeps if est.problem.method == "rk4"
+                                         else None),
+                "integrator": est.problem.method, "variables": int(est.fit.w.size)},
         "replay_max_position_error_m": errors,
         "options": {name: (list(v) if isinstance(v, tuple) else v)
                     for name, v in est.options.__dict__.items()},
@@ -251,7 +252,8 @@ def _model_for(log_path: Path, model_path: str | os.PathLike | None) -> tuple[st
 
 _OPTIONS = {"keys": "--keys", "sigma_position": "--sigma-position",
             "sigma_heading_deg": "--sigma-heading", "sigma_pig_angle_deg": "--sigma-pig-angle",
-            "sigma_dolly": "--sigma-dolly", "stride": "--stride"}
+            "sigma_dolly": "--sigma-dolly", "stride": "--stride",
+            "collocation_degree": "--collocation-degree"}
 """The command-line option of each field of :class:`EstimationOptions` it sets."""
 
 
@@ -281,8 +283,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stride", type=int, default=defaults.stride, metavar="N",
                         help="log samples per shooting interval; only the samples at the "
                              "nodes are fitted (default: %(default)s)")
-    parser.add_argument("--integrator", choices=("rk4", "cvodes"), default=defaults.integrator,
-                        help="integration between samples (default: %(default)s)")
+    parser.add_argument("--integrator", choices=("auto", "rk4", "cvodes", "collocation"),
+                        default=defaults.integrator,
+                        help="the model between samples: RK4 or CVODES shooting, or Radau "
+                             "collocation of the chain's free-body DAE; auto: rk4 for one "
+                             "MBC, collocation for a train (default: %(default)s)")
+    parser.add_argument("--collocation-degree", type=int, default=defaults.collocation_degree,
+                        metavar="D", help="Radau points per sample with --integrator "
+                                          "collocation (default: %(default)s)")
     parser.add_argument("--no-prior", action="store_true",
                         help="no weak prior on the keys (a key the log does not determine "
                              "then makes the problem singular)")
@@ -296,7 +304,9 @@ def estimate_command(args: argparse.Namespace, note: Callable[[str], None]) -> i
                                     sigma_heading_deg=args.sigma_heading,
                                     sigma_pig_angle_deg=args.sigma_pig_angle,
                                     sigma_dolly=args.sigma_dolly, stride=args.stride,
-                                    integrator=args.integrator, prior=not args.no_prior)
+                                    integrator=args.integrator,
+                                    collocation_degree=args.collocation_degree,
+                                    prior=not args.no_prior)
     except ParameterError as exc:
         option = _OPTIONS.get(exc.fields[0] if exc.fields else "", "")
         detail = str(exc).partition(": ")[2] or str(exc)
