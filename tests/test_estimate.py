@@ -243,7 +243,7 @@ def test_covariance_equals_single_shooting_gauss_newton(turn_log, model):
                              problem.steps[:, k], q)
         nodes.append(z)
     w = ca.vertcat(*nodes, q)
-    r = problem.residuals(w)
+    r = problem.residuals(w, problem.data)
     jac = np.asarray(ca.Function("j", [z0, q], [ca.jacobian(r, ca.vertcat(z0, q))])(
         fit.x[0] / problem.x_scales, fit.theta / problem.theta_scales), dtype=float)
     single = np.linalg.pinv(jac.T @ jac)[-problem.n_theta:, -problem.n_theta:]

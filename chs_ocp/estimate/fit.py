@@ -166,5 +166,6 @@ def estimate(model: Model, log: RunLog, options: EstimationOptions,
 
 def channel_residuals(problem: EstimationProblem, w: np.ndarray) -> np.ndarray:
     """Measured minus fitted at every node (M + 1, m), in the channels' units (m, rad)."""
-    r = np.asarray(problem.residuals(w), dtype=float).ravel()[: problem.n_measurements]
+    r = np.asarray(problem.residuals(w, problem.data), dtype=float).ravel()
+    r = r[: problem.n_measurements]
     return r.reshape(-1, len(problem.channels)) * problem.sigmas

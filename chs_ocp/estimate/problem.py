@@ -35,8 +35,8 @@ from chs_ocp.physics.model import Model
 from chs_ocp.sim.integrators import spectral_radius
 from chs_ocp.sim.interrupt import interruptible
 
-__all__ = ["EstimationProblem", "Fit", "build_problem", "dynamics_at", "initial_nodes",
-           "rk4_substeps", "solve", "state_bounds"]
+__all__ = ["DataLayout", "EstimationProblem", "Fit", "build_problem", "dynamics_at",
+           "initial_nodes", "rk4_substeps", "solve", "state_bounds"]
 
 _INTEGRATOR_TOL = 1e-8  # as the simulator's default (chs_ocp.sim.simulate)
 _DAMPING = 1e-8  # Levenberg-Marquardt term of the Gauss-Newton matrix (scaled variables):
@@ -59,6 +59,50 @@ _START_ACCELERATION = 1.0  # [m/s^2] about what a starting track gives an MBC
 
 
 @dataclass(frozen=True)
+class DataLayout:
+    """Sizes of the blocks of the program's data vector, in order: the measurements at the
+    nodes ``y`` (m, M + 1), the commands ``u`` (2N, M stride), the sample lengths ``h``
+    (stride, M) [s], the start rows' values ``start`` and standard deviations
+    ``start_sigma`` (3N each), the prior's centre ``prior`` and weight ``prior_weight`` (p
+    each, in the keys' prior scales: a weight of 1 is the prior of
+    :func:`chs_ocp.estimate.options.prior_scale`)."""
+
+    n_y: int
+    n_u: int
+    n_h: int
+    n_start: int
+    n_theta: int
+
+    def _sizes(self) -> dict[str, int]:
+        return {"y": self.n_y, "u": self.n_u, "h": self.n_h, "start": self.n_start,
+                "start_sigma": self.n_start, "prior": self.n_theta,
+                "prior_weight": self.n_theta}
+
+    @property
+    def size(self) -> int:
+        return sum(self._sizes().values())
+
+    def slice(self, name: str) -> slice:
+        """Where block ``name`` is."""
+        offset = 0
+        for key, n in self._sizes().items():
+            if key == name:
+                return slice(offset, offset + n)
+            offset += n
+        raise KeyError(name)
+
+    def pack(self, **blocks: np.ndarray) -> np.ndarray:
+        """The data vector of every block (arrays, column-major as CasADi reshapes)."""
+        parts = []
+        for key, n in self._sizes().items():
+            part = np.asarray(blocks[key], dtype=float).ravel(order="F")
+            if part.size != n:
+                raise ValueError(f"data block {key!r}: {part.size} values, {n} expected")
+            parts.append(part)
+        return np.concatenate(parts)
+
+
+@dataclass(frozen=True)
 class EstimationProblem:
     """The built program (:func:`build_problem`).
 
@@ -71,9 +115,17 @@ class EstimationProblem:
     exact_solver : callable
         Builds IPOPT on the program with its exact Hessian (the fallback of :func:`solve`).
     residuals : casadi.Function
-        ``r(w)``: the weighted residuals (measurements, then the prior rows).
+        ``r(w, data)``: the weighted residuals (measurements, the start rows, then the prior
+        rows).
     constraints : casadi.Function
-        ``g(w)``: the scaled continuity gaps.
+        ``g(w, data)``: the scaled continuity gaps (and the collocation rows).
+    layout : DataLayout
+        Where the log's values are in ``data``.
+    data : numpy.ndarray
+        The program's parameters: the log's measurements at the nodes, commands, sample
+        lengths, start rows and prior (:class:`DataLayout`); the moving-horizon estimator
+        (:mod:`chs_ocp.estimate.horizon`) solves the same program with the data of every
+        window.
     nodes : numpy.ndarray
         Indices of the log samples at the nodes, shape (M + 1,).
     x_scales : numpy.ndarray
@@ -122,6 +174,8 @@ class EstimationProblem:
     exact_solver: Callable[[], ca.Function]
     residuals: ca.Function
     constraints: ca.Function
+    layout: DataLayout
+    data: np.ndarray
     nodes: np.ndarray
     x_scales: np.ndarray
     theta_scales: np.ndarray
@@ -401,7 +455,7 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
                                        "needed")
     guess = initial_nodes(model, log, nodes)
     theta_file = np.array([getattr(model.params.terrain, k) for k in options.floor_keys])
-    nx, p = model.nx, len(options.keys)
+    nx, nu, p = model.nx, model.nu, len(options.keys)
     x_scales = model.state_scales()
     theta_scales = np.array([prior_scale(k) for k in options.keys])
     n_int = nodes.size - 1
@@ -427,12 +481,19 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
             z = interval(x / x_scales, u, h, theta / theta_scales)
             return np.asarray(z, dtype=float).ravel() * x_scales, np.zeros(0)
 
+    h, sigmas, channels, y = _measurements(model, log, options)
+    start, start_sigma = _start_velocities(model, log, guess[0], options)
+    layout = DataLayout(n_y=sigmas.size * (n_int + 1), n_u=nu * n_int * stride,
+                        n_h=stride * n_int, n_start=start.size, n_theta=p)
+    data = ca.MX.sym("data", layout.size)
+    u_data, h_data = (ca.reshape(data[layout.slice(k)], *shape) for k, shape in
+                      (("u", (nu, n_int * stride)), ("h", (stride, n_int))))
     n_z = (n_int + 1) * nx
     w = ca.MX.sym("w", n_z + n_int * n_extra + p)
     z = ca.reshape(w[:n_z], nx, n_int + 1)
     q = w[-p:]
     mapped = interval.map(n_int, "thread", 2)
-    args = [z[:, :-1], ca.DM(u_blocks), ca.DM(h_blocks), ca.repmat(q, 1, n_int)]
+    args = [z[:, :-1], u_data, h_data, ca.repmat(q, 1, n_int)]
     if n_extra:  # collocation: the interval's variables, and its collocation rows
         ends, rows = mapped(*args, ca.reshape(w[n_z : n_z + n_int * n_extra], n_extra, n_int))
         gaps = ca.vertcat(ca.vec(z[:, 1:] - ends), ca.vec(rows))
@@ -440,35 +501,35 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
         gaps = ca.vec(z[:, 1:] - mapped(*args))
 
     # the residuals in SX (cheap: poses, and the pig angles / dollies they imply)
-    h, sigmas, channels, y = _measurements(model, log, options)
-    ws = ca.SX.sym("w", w.numel())
+    ws, ds = ca.SX.sym("w", w.numel()), ca.SX.sym("data", layout.size)
     zs = ca.reshape(ws[:n_z], nx, n_int + 1)
     meas = h.map(n_int + 1)(zs * ca.DM(x_scales))
-    resid = [ca.vec((meas - ca.DM(y[nodes].T)) / ca.DM(sigmas))]
+    y_data = ca.reshape(ds[layout.slice("y")], sigmas.size, n_int + 1)
+    resid = [ca.vec((meas - y_data) / ca.DM(sigmas))]
     # the start: the first node's body velocities near those of the logged poses (without
     # it, the lateral compliance's fast oscillation lets a sideways start that dies out
     # between two samples explain a little of the log, a spurious optimum)
-    start, start_sigma = _start_velocities(model, log, guess[0], options)
     velocity_rows = [6 * j + k for j in range(model.n_mbc) for k in (3, 4, 5)]
     first = zs[:, 0] * ca.DM(x_scales)
-    start_rows = [(first[velocity_rows] - ca.DM(start)) / ca.DM(start_sigma)]
+    start_data, start_scale = ds[layout.slice("start")], ds[layout.slice("start_sigma")]
+    start_rows = [(first[velocity_rows] - start_data) / start_scale]
     if model.relaxed:  # and its lateral filters near its sliding velocities (time 0.05 s)
         n = model.n_mbc
         for j in range(n):
             filters = first[6 * n + 2 * (n + j) : 6 * n + 2 * (n + j) + 2]
             start_rows.append((filters - first[[6 * j + 4, 6 * j + 5]])
-                              / ca.DM(start_sigma[3 * j + 1 : 3 * j + 3]))
+                              / start_scale[3 * j + 1 : 3 * j + 3])
     resid += start_rows
-    if options.prior:
-        resid.append(ws[-p:] - ca.DM(theta_file / theta_scales))
+    if options.prior:  # (q - centre) / (its standard deviation in prior scales)
+        resid.append((ws[-p:] - ds[layout.slice("prior")]) * ds[layout.slice("prior_weight")])
     r = ca.vertcat(*resid)
-    residuals = ca.Function("residuals", [ws], [r], ["w"], ["r"])
+    residuals = ca.Function("residuals", [ws, ds], [r], ["w", "data"], ["r"])
     lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", gaps.numel())
     jac = ca.jacobian(r, ws)
-    hess = ca.Function("nlp_hess_l", [ws, ca.SX.sym("p", 0), lam_f, lam_g],
+    hess = ca.Function("nlp_hess_l", [ws, ds, lam_f, lam_g],
                        [lam_f * ca.triu(ca.mtimes(jac.T, jac) + _DAMPING * ca.DM.eye(w.numel()))],
                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-    nlp = {"x": w, "f": 0.5 * ca.sumsqr(residuals(w)), "g": gaps}
+    nlp = {"x": w, "p": data, "f": 0.5 * ca.sumsqr(residuals(w, data)), "g": gaps}
     ipopt = {"print_level": 0, "sb": "yes", "tol": options.tol, "max_iter": options.max_iter,
              "mu_strategy": "adaptive", "nlp_scaling_method": "none", **_ACCEPTABLE}
     solver = ca.nlpsol("floor_estimate", "ipopt", nlp,
@@ -483,9 +544,13 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
                                     "mu_init": 1e-6}})
 
     bounds = np.array([key_range(k) for k in options.keys])
+    values = layout.pack(y=y[nodes].T, u=u_blocks, h=h_blocks, start=start,
+                         start_sigma=start_sigma, prior=theta_file / theta_scales,
+                         prior_weight=np.ones(p))
     return EstimationProblem(
         solver=solver, exact_solver=exact, residuals=residuals,
-        constraints=ca.Function("constraints", [w], [gaps], ["w"], ["g"]),
+        constraints=ca.Function("constraints", [w, data], [gaps], ["w", "data"], ["g"]),
+        layout=layout, data=values,
         nodes=nodes, x_scales=x_scales, theta_scales=theta_scales, theta_file=theta_file,
         bounds=bounds, n_measurements=int(sigmas.size * nodes.size),
         n_start=sum(row.numel() for row in start_rows), channels=channels,
@@ -510,7 +575,7 @@ def solve(problem: EstimationProblem, model: Model, log: RunLog,
     w0 = np.clip(w0, lbx, ubx)
     solver, iterations, hessian = problem.solver, 0, "gauss-newton"
     with interruptible():
-        sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        sol = solver(x0=w0, p=problem.data, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
     stats = solver.stats()
     iterations += int(stats.get("iter_count", 0))
     if not stats.get("success", False):
@@ -519,7 +584,7 @@ def solve(problem: EstimationProblem, model: Model, log: RunLog,
         # IPOPT's inertia correction) goes on from where they stopped.
         solver, hessian = problem.exact_solver(), "exact"
         with interruptible():
-            sol = solver(x0=sol["x"], lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0,
+            sol = solver(x0=sol["x"], p=problem.data, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0,
                          lam_x0=sol["lam_x"], lam_g0=sol["lam_g"])
         stats = solver.stats()
         iterations += int(stats.get("iter_count", 0))

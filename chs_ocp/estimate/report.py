@@ -42,8 +42,8 @@ def covariance(problem: EstimationProblem, fit: Fit) -> np.ndarray:
     it). NaN if the KKT matrix is singular (a state that nothing determines: not expected
     with the start rows of :mod:`chs_ocp.estimate.problem`)."""
     w = ca.MX.sym("w", fit.w.size)
-    r = problem.residuals(w)
-    g = problem.constraints(w)
+    r = problem.residuals(w, problem.data)
+    g = problem.constraints(w, problem.data)
     p = problem.n_theta
     jac = ca.Function("jacs", [w], [ca.jacobian(r, w), ca.jacobian(g, w)])
     jr, jg = (ca.sparsify(ca.DM(m)) for m in jac(fit.w))
