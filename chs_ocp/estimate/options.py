@@ -12,7 +12,7 @@ from chs_ocp.config.params import TerrainParams
 from chs_ocp.config.problems import fields_of
 from chs_ocp.physics.terrain import FLOOR_KEYS
 
-__all__ = ["DEFAULT_KEYS", "EstimationOptions", "key_range", "prior_scale"]
+__all__ = ["DEFAULT_KEYS", "EstimationOptions", "key_range", "parse_keys", "prior_scale"]
 
 DEFAULT_KEYS = ("terrain.mu_y", "terrain.friction_angle_deg", "terrain.shear_modulus")
 """The floor keys that decide whether a turn can be held: lateral resistance, the friction
@@ -46,6 +46,32 @@ def prior_scale(key: str) -> float:
     extra = fields_of(TerrainParams)[key.removeprefix("terrain.")].json_schema_extra
     low, high = extra["usual"]
     return 0.25 * (high - low)
+
+
+def parse_keys(keys) -> tuple[str, ...]:
+    """Floor keys (a tuple, or a comma-separated string) checked: ``terrain.<key>`` of
+    :data:`chs_ocp.physics.terrain.FLOOR_KEYS`, at least one, each once.
+
+    Raises
+    ------
+    ValueError
+        Naming the key that is not one.
+    """
+    if isinstance(keys, str):
+        keys = tuple(k.strip() for k in keys.split(",") if k.strip())
+    keys = tuple(keys)
+    if not keys:
+        raise ValueError("must name at least one floor key, e.g. terrain.mu_y")
+    for key in keys:
+        if not isinstance(key, str):
+            raise ValueError(f"must be strings, got {key!r}")
+        section, _, name = key.partition(".")
+        if section != "terrain" or name not in FLOOR_KEYS:
+            raise ValueError(f"{key!r} is not an estimable model key: the floor keys are "
+                             + ", ".join(f"terrain.{k}" for k in FLOOR_KEYS))
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"a key is given twice: {', '.join(keys)}")
+    return keys
 
 
 @declared
@@ -129,22 +155,7 @@ class EstimationOptions:
     @field_validator("keys", mode="before")
     @classmethod
     def _keys(cls, keys):
-        if isinstance(keys, str):
-            keys = tuple(k.strip() for k in keys.split(",") if k.strip())
-        keys = tuple(keys)
-        if not keys:
-            raise ValueError("must name at least one floor key, e.g. terrain.mu_y")
-        for key in keys:
-            if not isinstance(key, str):
-                raise ValueError(f"must be strings, got {key!r}")
-            section, _, name = key.partition(".")
-            if section != "terrain" or name not in FLOOR_KEYS:
-                raise ValueError(f"{key!r} is not an estimable model key: the floor "
-                                        f"keys are "
-                                        + ", ".join(f"terrain.{k}" for k in FLOOR_KEYS))
-        if len(set(keys)) != len(keys):
-            raise ValueError(f"a key is given twice: {', '.join(keys)}")
-        return keys
+        return parse_keys(keys)
 
     def method(self, n_mbc: int) -> str:
         """The integrator used for a train of ``n_mbc`` MBCs: ``integrator``, with

@@ -36,7 +36,7 @@ from chs_ocp.sim.integrators import spectral_radius
 from chs_ocp.sim.interrupt import interruptible
 
 __all__ = ["DataLayout", "EstimationProblem", "Fit", "build_problem", "dynamics_at",
-           "initial_nodes", "rk4_substeps", "solve", "state_bounds"]
+           "initial_nodes", "log_data", "rk4_substeps", "solve", "state_bounds"]
 
 _INTEGRATOR_TOL = 1e-8  # as the simulator's default (chs_ocp.sim.simulate)
 _DAMPING = 1e-8  # Levenberg-Marquardt term of the Gauss-Newton matrix (scaled variables):
@@ -113,7 +113,9 @@ class EstimationProblem:
         q]``: scaled node states ``x_k = scales * z_k`` and scaled parameters ``theta =
         prior * q``.
     exact_solver : callable
-        Builds IPOPT on the program with its exact Hessian (the fallback of :func:`solve`).
+        Builds IPOPT on the program with its exact Hessian, started at the given point with
+        the barrier at 1e-6 (the fallback of :func:`solve`; the moving-horizon estimator's
+        solver from a shifted solution).
     residuals : casadi.Function
         ``r(w, data)``: the weighted residuals (measurements, the start rows, then the prior
         rows).
@@ -217,6 +219,11 @@ class EstimationProblem:
                 self.steps[:, k - 1], self.theta_file)
             guess[k, plant:] = end[plant:]
         return guess, extras
+
+    @property
+    def n_variables(self) -> int:
+        """Number of variables: nodes, the intervals' variables, the keys."""
+        return self.nodes.size * self.nx + (self.nodes.size - 1) * self.n_extra + self.n_theta
 
     @property
     def nx(self) -> int:
@@ -423,6 +430,37 @@ def dynamics_at(model: Model, options: EstimationOptions, theta: np.ndarray) -> 
     return ca.Function("dynamics", [x, u], [free(x, u, ca.DM(theta))], ["x", "u"], ["xdot"])
 
 
+def _blocks(log: RunLog, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """The commands (2N, M stride) and sample lengths (stride, M) [s] of the ``M`` shooting
+    intervals of ``stride`` samples of the log."""
+    nodes = np.arange(0, log.t.size, stride)
+    n_int = nodes.size - 1
+    u_blocks = np.hstack([log.u[nodes[k] : nodes[k] + stride].T for k in range(n_int)])
+    h_blocks = np.column_stack([np.diff(log.t[nodes[k] : nodes[k] + stride + 1])
+                                for k in range(n_int)])
+    return u_blocks, h_blocks
+
+
+def log_data(layout: DataLayout, model: Model, log: RunLog, options: EstimationOptions,
+             prior: np.ndarray, prior_weight: np.ndarray) -> np.ndarray:
+    """The program's data vector for ``log`` (:class:`DataLayout`): its measurements at the
+    nodes, commands and sample lengths, the start rows of its first poses, and the prior's
+    centre ``prior`` (p,) and weight ``prior_weight`` (p,) in the keys' prior scales.
+
+    Raises
+    ------
+    ValueError
+        The log does not fit the layout (another number of samples or channels).
+    """
+    nodes = np.arange(0, log.t.size, options.stride)
+    _, _, _, y = _measurements(model, log, options)
+    u_blocks, h_blocks = _blocks(log, options.stride)
+    first = initial_nodes(model, log, nodes[:1])[0]
+    start, start_sigma = _start_velocities(model, log, first, options)
+    return layout.pack(y=y[nodes].T, u=u_blocks, h=h_blocks, start=start,
+                       start_sigma=start_sigma, prior=prior, prior_weight=prior_weight)
+
+
 def build_problem(model: Model, log: RunLog, options: EstimationOptions,
                   theta: np.ndarray | None = None) -> EstimationProblem:
     """Build the estimation program of ``options.keys`` for the ``log`` (module docstring).
@@ -459,9 +497,7 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
     x_scales = model.state_scales()
     theta_scales = np.array([prior_scale(k) for k in options.keys])
     n_int = nodes.size - 1
-    u_blocks = np.hstack([log.u[nodes[k] : nodes[k] + stride].T for k in range(n_int)])
-    h_blocks = np.column_stack([np.diff(log.t[nodes[k] : nodes[k] + stride + 1])
-                                for k in range(n_int)])  # (stride, M)
+    u_blocks, h_blocks = _blocks(log, stride)
     method = options.method(model.n_mbc)
     if method == "collocation":
         flow = CollocatedFlow(model, options.floor_keys, options.collocation_degree, stride,
@@ -481,10 +517,9 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
             z = interval(x / x_scales, u, h, theta / theta_scales)
             return np.asarray(z, dtype=float).ravel() * x_scales, np.zeros(0)
 
-    h, sigmas, channels, y = _measurements(model, log, options)
-    start, start_sigma = _start_velocities(model, log, guess[0], options)
+    h, sigmas, channels, _ = _measurements(model, log, options)
     layout = DataLayout(n_y=sigmas.size * (n_int + 1), n_u=nu * n_int * stride,
-                        n_h=stride * n_int, n_start=start.size, n_theta=p)
+                        n_h=stride * n_int, n_start=3 * model.n_mbc, n_theta=p)
     data = ca.MX.sym("data", layout.size)
     u_data, h_data = (ca.reshape(data[layout.slice(k)], *shape) for k, shape in
                       (("u", (nu, n_int * stride)), ("h", (stride, n_int))))
@@ -544,9 +579,7 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
                                     "mu_init": 1e-6}})
 
     bounds = np.array([key_range(k) for k in options.keys])
-    values = layout.pack(y=y[nodes].T, u=u_blocks, h=h_blocks, start=start,
-                         start_sigma=start_sigma, prior=theta_file / theta_scales,
-                         prior_weight=np.ones(p))
+    values = log_data(layout, model, log, options, theta_file / theta_scales, np.ones(p))
     return EstimationProblem(
         solver=solver, exact_solver=exact, residuals=residuals,
         constraints=ca.Function("constraints", [w, data], [gaps], ["w", "data"], ["g"]),
@@ -560,25 +593,30 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
 
 
 def solve(problem: EstimationProblem, model: Model, log: RunLog,
-          theta0: np.ndarray | None = None) -> Fit:
+          theta0: np.ndarray | None = None, w0: np.ndarray | None = None,
+          fallback: bool = True, solver: ca.Function | None = None) -> Fit:
     """Solve the program from the measured nodes (:func:`initial_nodes`) and ``theta0``
-    (default: the model file's values).
+    (default: the model file's values), or from the variables ``w0``; with ``fallback``,
+    an unconverged Gauss-Newton solve goes on with the exact Hessian. ``solver``: another
+    solver of the program (default ``problem.solver``).
 
     A stop signal (Ctrl-C, SIGTERM) inside IPOPT is a ``KeyboardInterrupt``.
     """
     tic = time.perf_counter()
-    theta0 = problem.theta_file if theta0 is None else np.asarray(theta0, dtype=float)
-    nodes0, extras0 = problem.first_guess(model, log)
-    w0 = problem.pack(nodes0, theta0, extras0)
+    if w0 is None:
+        theta0 = problem.theta_file if theta0 is None else np.asarray(theta0, dtype=float)
+        nodes0, extras0 = problem.first_guess(model, log)
+        w0 = problem.pack(nodes0, theta0, extras0)
     bounds = problem.variable_bounds(model)
     lbx, ubx = bounds[:, 0], bounds[:, 1]
     w0 = np.clip(w0, lbx, ubx)
-    solver, iterations, hessian = problem.solver, 0, "gauss-newton"
+    solver = problem.solver if solver is None else solver
+    iterations, hessian = 0, "gauss-newton"
     with interruptible():
         sol = solver(x0=w0, p=problem.data, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
     stats = solver.stats()
     iterations += int(stats.get("iter_count", 0))
-    if not stats.get("success", False):
+    if fallback and not stats.get("success", False):
         # The Gauss-Newton steps leave out the constraints' curvature; where the log starts
         # on the kink of a smoothed friction law they may cycle. The exact Hessian (with
         # IPOPT's inertia correction) goes on from where they stopped.

@@ -25,7 +25,8 @@ from chs_ocp.config.params import TerrainParams
 from chs_ocp.config.problems import unit_of
 from chs_ocp.estimate.problem import EstimationProblem, Fit
 
-__all__ = ["IDENTIFIED", "WEAK", "Identifiability", "covariance", "identifiability"]
+__all__ = ["IDENTIFIED", "WEAK", "Identifiability", "covariance", "identifiability",
+           "jacobians"]
 
 IDENTIFIED = 0.1
 """A key is identified when the log alone pins it to a tenth of its prior standard deviation
@@ -35,18 +36,26 @@ WEAK = 0.5
 """... weakly identified up to half of it; beyond, the log does not identify it."""
 
 
-def covariance(problem: EstimationProblem, fit: Fit) -> np.ndarray:
+def jacobians(problem: EstimationProblem) -> ca.Function:
+    """``(J_r, J_g) = jacobians(w, data)``: the Jacobians of the program's residuals and
+    constraints (built once, for repeated :func:`covariance` calls on one program)."""
+    w = ca.MX.sym("w", problem.n_variables)
+    data = ca.MX.sym("data", problem.layout.size)
+    r, g = problem.residuals(w, data), problem.constraints(w, data)
+    return ca.Function("jacobians", [w, data], [ca.jacobian(r, w), ca.jacobian(g, w)])
+
+
+def covariance(problem: EstimationProblem, fit: Fit,
+               jacs: ca.Function | None = None) -> np.ndarray:
     """Posterior covariance (p, p) of the scaled parameters ``q = theta / sigma_prior`` at
     the fit, with the prior rows (whether or not the fit had them: it is then defined
     whatever the log says, and :func:`identifiability` reads the log's own information from
     it). NaN if the KKT matrix is singular (a state that nothing determines: not expected
-    with the start rows of :mod:`chs_ocp.estimate.problem`)."""
-    w = ca.MX.sym("w", fit.w.size)
-    r = problem.residuals(w, problem.data)
-    g = problem.constraints(w, problem.data)
+    with the start rows of :mod:`chs_ocp.estimate.problem`). ``jacs``: :func:`jacobians` of
+    the program, if built already."""
     p = problem.n_theta
-    jac = ca.Function("jacs", [w], [ca.jacobian(r, w), ca.jacobian(g, w)])
-    jr, jg = (ca.sparsify(ca.DM(m)) for m in jac(fit.w))
+    jacs = jacobians(problem) if jacs is None else jacs
+    jr, jg = (ca.sparsify(ca.DM(m)) for m in jacs(fit.w, problem.data))
     if jr.size1() == problem.n_measurements + problem.n_start:  # a fit without prior rows
         rows = ca.DM(p, fit.w.size)
         for k in range(p):
