@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -56,6 +56,11 @@ RK4_RHO_H = 4.0
 noise-free simulated log is then below 1e-5 of the parameters (1e-4 at ``rho h_step = 1/2``)."""
 _DIFFERENCE_NOISE = math.sqrt(26.0) / 2.0  # noise of (-3 x0 + 4 x1 - x2) / 2 over that of x
 _START_ACCELERATION = 1.0  # [m/s^2] about what a starting track gives an MBC
+COLD_BOX = 2.0
+"""Half-width of the box, in prior standard deviations, that the keys of a collocation
+program started from the measured nodes are held in at first (:func:`solve`)."""
+_TRACK_STILL = 0.05  # [m/s] a track commanded slower than this is taken as still (no slip)
+_NO_START = 1e8  # [m/s] the start rows' deviations under an arrival cost: rows of no weight
 
 
 @dataclass(frozen=True)
@@ -65,18 +70,23 @@ class DataLayout:
     (stride, M) [s], the start rows' values ``start`` and standard deviations
     ``start_sigma`` (3N each), the prior's centre ``prior`` and weight ``prior_weight`` (p
     each, in the keys' prior scales: a weight of 1 is the prior of
-    :func:`chs_ocp.estimate.options.prior_scale`)."""
+    :func:`chs_ocp.estimate.options.prior_scale`), and with ``n_arrival`` the arrival cost
+    of the first node and the keys together: its centre ``arrival`` (nx + p, the scaled
+    variables) and the square root ``arrival_root`` (nx + p, nx + p) of its information
+    (``R`` with ``R^T R`` the inverse covariance; the moving-horizon estimator's)."""
 
     n_y: int
     n_u: int
     n_h: int
     n_start: int
     n_theta: int
+    n_arrival: int = 0
 
     def _sizes(self) -> dict[str, int]:
         return {"y": self.n_y, "u": self.n_u, "h": self.n_h, "start": self.n_start,
                 "start_sigma": self.n_start, "prior": self.n_theta,
-                "prior_weight": self.n_theta}
+                "prior_weight": self.n_theta, "arrival": self.n_arrival,
+                "arrival_root": self.n_arrival**2}
 
     @property
     def size(self) -> int:
@@ -95,7 +105,7 @@ class DataLayout:
         """The data vector of every block (arrays, column-major as CasADi reshapes)."""
         parts = []
         for key, n in self._sizes().items():
-            part = np.asarray(blocks[key], dtype=float).ravel(order="F")
+            part = np.asarray(blocks.get(key, np.zeros(0)), dtype=float).ravel(order="F")
             if part.size != n:
                 raise ValueError(f"data block {key!r}: {part.size} values, {n} expected")
             parts.append(part)
@@ -117,8 +127,8 @@ class EstimationProblem:
         the barrier at 1e-6 (the fallback of :func:`solve`; the moving-horizon estimator's
         solver from a shifted solution).
     residuals : casadi.Function
-        ``r(w, data)``: the weighted residuals (measurements, the start rows, then the prior
-        rows).
+        ``r(w, data)``: the weighted residuals (measurements, the start rows, the arrival
+        rows if any, then the prior rows).
     constraints : casadi.Function
         ``g(w, data)``: the scaled continuity gaps (and the collocation rows).
     layout : DataLayout
@@ -143,7 +153,8 @@ class EstimationProblem:
     n_start : int
         Then the rows of the start (3N, and 2N for a relaxed model): the first node's body
         velocities against those of the logged poses, and its lateral filters against its
-        sliding velocities; then the prior rows, if any.
+        sliding velocities; then the arrival rows (``n_arrival``), then the prior rows, if
+        any.
     channels : tuple of str
         Name of every measurement residual's channel (e.g. ``"X_1"``), in row order within
         one node.
@@ -185,6 +196,7 @@ class EstimationProblem:
     bounds: np.ndarray
     n_measurements: int
     n_start: int
+    n_arrival: int
     channels: tuple[str, ...]
     sigmas: np.ndarray
     substeps: int
@@ -197,21 +209,31 @@ class EstimationProblem:
     propagate: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
                         tuple[np.ndarray, np.ndarray]]
 
-    def first_guess(self, model: Model, log: RunLog) -> tuple[np.ndarray, np.ndarray]:
+    def running_tracks(self, model: Model, log: RunLog) -> np.ndarray:
+        """Which tracks (2N,) run at the log's start: commanded faster than
+        :data:`_TRACK_STILL`, the ground under them (from the measured poses) moving at
+        least half as fast."""
+        first = initial_nodes(model, log, self.nodes[:1])[0]
+        return (np.abs(log.u[0]) > _TRACK_STILL) & (
+            np.abs(_ground_speeds(model, first)) >= 0.5 * np.abs(log.u[0]))
+
+    def first_guess(self, model: Model, log: RunLog,
+                    steady: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Node states (M + 1, nx) to start from: :func:`initial_nodes`, with the extra
         states (slips, filters, bristles) of every node after the first carried over the
         interval before it on the model file's floor (their fixed point, which
-        :func:`initial_nodes` assumes, is far off while the tracks start or stop), and no
-        slip at the first node; and the intervals' variables (M, n_extra) of that
-        propagation."""
+        :func:`initial_nodes` assumes, is far off while the tracks start or stop); at the
+        first node, no slip (tracks starting from rest: the slip builds up over the
+        relaxation length) or, with ``steady``, the running tracks' slips
+        (:meth:`running_tracks`) at their fixed point for the first command (a log that
+        starts in motion, a window of a moving-horizon estimator). Also returns the
+        intervals' variables (M, n_extra) of that propagation."""
         guess = initial_nodes(model, log, self.nodes)
         plant, stride = model.n_plant, self.steps.shape[0]
-        first = guess[0, :plant]  # the first node: no slip (tracks at their ground speeds)
-        ground = []
-        for j, params in enumerate(model.params.mbcs):
-            vx, omega = first[6 * j + 3], first[6 * j + 5]
-            ground += [vx + 0.5 * params.tread * omega, vx - 0.5 * params.tread * omega]
-        guess[0] = model.extend(first, np.array(ground))
+        first = guess[0, :plant].copy()
+        ground = _ground_speeds(model, first)
+        running = self.running_tracks(model, log) if steady else np.zeros(ground.size, bool)
+        guess[0] = model.extend(first, np.where(running, log.u[0], ground))
         extras = np.zeros((guess.shape[0] - 1, self.n_extra))
         for k in range(1, guess.shape[0]):
             end, extras[k - 1] = self.propagate(
@@ -405,6 +427,16 @@ def state_bounds(model: Model) -> np.ndarray:
     return np.column_stack([-high, high])
 
 
+def _ground_speeds(model: Model, x: np.ndarray) -> np.ndarray:
+    """The ground speeds (2N,) [m/s] under the right and left tracks of every MBC of the
+    plant state ``x`` (6N,): ``v_x +- omega B / 2``."""
+    speeds = []
+    for j, params in enumerate(model.params.mbcs):
+        vx, omega = x[6 * j + 3], x[6 * j + 5]
+        speeds += [vx + 0.5 * params.tread * omega, vx - 0.5 * params.tread * omega]
+    return np.array(speeds)
+
+
 def initial_nodes(model: Model, log: RunLog, nodes: np.ndarray) -> np.ndarray:
     """A first guess of the node states (M + 1, nx): the measured poses, body velocities from
     their central differences, and the relaxed model's extra states at their fixed point."""
@@ -442,10 +474,15 @@ def _blocks(log: RunLog, stride: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def log_data(layout: DataLayout, model: Model, log: RunLog, options: EstimationOptions,
-             prior: np.ndarray, prior_weight: np.ndarray) -> np.ndarray:
+             prior: np.ndarray, prior_weight: np.ndarray,
+             arrival: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The program's data vector for ``log`` (:class:`DataLayout`): its measurements at the
     nodes, commands and sample lengths, the start rows of its first poses, and the prior's
-    centre ``prior`` (p,) and weight ``prior_weight`` (p,) in the keys' prior scales.
+    centre ``prior`` (p,) and weight ``prior_weight`` (p,) in the keys' prior scales; with
+    ``arrival`` (centre (nx + p,) and information root (nx + p, nx + p) of the first node's
+    scaled state and the scaled keys; a layout with ``n_arrival``), the arrival cost, and
+    the start rows off (their deviations :data:`_NO_START`: the arrival cost holds the first
+    node). A layout with ``n_arrival`` and no ``arrival``: no arrival cost (a zero root).
 
     Raises
     ------
@@ -457,12 +494,17 @@ def log_data(layout: DataLayout, model: Model, log: RunLog, options: EstimationO
     u_blocks, h_blocks = _blocks(log, options.stride)
     first = initial_nodes(model, log, nodes[:1])[0]
     start, start_sigma = _start_velocities(model, log, first, options)
+    n = layout.n_arrival
+    centre, root = (np.zeros(n), np.zeros((n, n))) if arrival is None else arrival
+    if arrival is not None:
+        start_sigma = np.full(start_sigma.shape, _NO_START)
     return layout.pack(y=y[nodes].T, u=u_blocks, h=h_blocks, start=start,
-                       start_sigma=start_sigma, prior=prior, prior_weight=prior_weight)
+                       start_sigma=start_sigma, prior=prior, prior_weight=prior_weight,
+                       arrival=centre, arrival_root=root)
 
 
 def build_problem(model: Model, log: RunLog, options: EstimationOptions,
-                  theta: np.ndarray | None = None) -> EstimationProblem:
+                  theta: np.ndarray | None = None, arrival: bool = False) -> EstimationProblem:
     """Build the estimation program of ``options.keys`` for the ``log`` (module docstring).
 
     Parameters
@@ -475,6 +517,9 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
         Keys, noise levels, stride, prior.
     theta : numpy.ndarray, optional
         Values of the keys at which the RK4 steps are chosen (default: the file's).
+    arrival : bool
+        With the rows of an arrival cost on the first node and the keys, from the data
+        (:class:`DataLayout`; the moving-horizon estimator's).
 
     Raises
     ------
@@ -519,7 +564,8 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
 
     h, sigmas, channels, _ = _measurements(model, log, options)
     layout = DataLayout(n_y=sigmas.size * (n_int + 1), n_u=nu * n_int * stride,
-                        n_h=stride * n_int, n_start=3 * model.n_mbc, n_theta=p)
+                        n_h=stride * n_int, n_start=3 * model.n_mbc, n_theta=p,
+                        n_arrival=nx + p if arrival else 0)
     data = ca.MX.sym("data", layout.size)
     u_data, h_data = (ca.reshape(data[layout.slice(k)], *shape) for k, shape in
                       (("u", (nu, n_int * stride)), ("h", (stride, n_int))))
@@ -555,6 +601,11 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
             start_rows.append((filters - first[[6 * j + 4, 6 * j + 5]])
                               / start_scale[3 * j + 1 : 3 * j + 3])
     resid += start_rows
+    n_arrival = layout.n_arrival
+    if n_arrival:  # R ([z_0; q] - centre), R^T R the arrival's information
+        root = ca.reshape(ds[layout.slice("arrival_root")], n_arrival, n_arrival)
+        resid.append(ca.mtimes(root, ca.vertcat(ws[:nx], ws[-p:])
+                               - ds[layout.slice("arrival")]))
     if options.prior:  # (q - centre) / (its standard deviation in prior scales)
         resid.append((ws[-p:] - ds[layout.slice("prior")]) * ds[layout.slice("prior_weight")])
     r = ca.vertcat(*resid)
@@ -586,7 +637,8 @@ def build_problem(model: Model, log: RunLog, options: EstimationOptions,
         layout=layout, data=values,
         nodes=nodes, x_scales=x_scales, theta_scales=theta_scales, theta_file=theta_file,
         bounds=bounds, n_measurements=int(sigmas.size * nodes.size),
-        n_start=sum(row.numel() for row in start_rows), channels=channels,
+        n_start=sum(row.numel() for row in start_rows), n_arrival=n_arrival,
+        channels=channels,
         sigmas=sigmas, substeps=substeps, interval=interval, commands=u_blocks,
         steps=h_blocks, method=method, n_extra=n_extra, extra_bounds=extra_bounds,
         propagate=propagate)
@@ -600,22 +652,81 @@ def solve(problem: EstimationProblem, model: Model, log: RunLog,
     an unconverged Gauss-Newton solve goes on with the exact Hessian. ``solver``: another
     solver of the program (default ``problem.solver``).
 
+    From the measured nodes, a log whose tracks run at its start (:meth:`running_tracks`)
+    is solved twice, its first node without slip and with the steady slips
+    (:meth:`EstimationProblem.first_guess`), and the better optimum kept: the slips are not
+    measured, and either start in the other's case can end in a spurious optimum at the
+    keys' bounds (a window of a weaving MBC started without slip) or stop short of the
+    optimum (a log trimmed to its moving part, whose slips are still building up, started
+    steady).
+
+    A collocation program started from the measured nodes is solved first with the keys
+    within :data:`COLD_BOX` prior standard deviations of ``theta0``, then with their full
+    bounds from there (if the keys stopped at the box): its collocation states, free
+    between the samples, otherwise let the first iterations fall into a spurious optimum at
+    the keys' bounds (a floor without friction on which the MBC coasts; seen on windows of a
+    gentle NMPC turn, cost 110 against 49 at the optimum the box leads to).
+
     A stop signal (Ctrl-C, SIGTERM) inside IPOPT is a ``KeyboardInterrupt``.
     """
     tic = time.perf_counter()
-    if w0 is None:
+    if w0 is None:  # cold: from each start the log's first node allows, the better optimum
         theta0 = problem.theta_file if theta0 is None else np.asarray(theta0, dtype=float)
-        nodes0, extras0 = problem.first_guess(model, log)
-        w0 = problem.pack(nodes0, theta0, extras0)
+        fits = []
+        for steady in ([False, True] if problem.running_tracks(model, log).any() else [False]):
+            nodes0, extras0 = problem.first_guess(model, log, steady)
+            fits.append(_solve_from(problem, model, problem.pack(nodes0, theta0, extras0),
+                                    fallback, solver, cold=True))
+        best = min(fits, key=lambda f: (not f.success, f.cost))
+        return replace(best, iterations=sum(f.iterations for f in fits),
+                       wall_time_s=time.perf_counter() - tic)
+    return _solve_from(problem, model, np.asarray(w0, dtype=float), fallback, solver,
+                       cold=False, tic=tic)
+
+
+def _solve_from(problem: EstimationProblem, model: Model, w0: np.ndarray, fallback: bool,
+                solver: ca.Function | None, cold: bool, tic: float | None = None) -> Fit:
+    """:func:`solve` from the variables ``w0``; ``cold``: from the measured nodes (the
+    collocation's box, :data:`COLD_BOX`)."""
+    tic = time.perf_counter() if tic is None else tic
+    cold = cold and problem.method == "collocation"
     bounds = problem.variable_bounds(model)
     lbx, ubx = bounds[:, 0], bounds[:, 1]
-    w0 = np.clip(w0, lbx, ubx)
     solver = problem.solver if solver is None else solver
-    iterations, hessian = 0, "gauss-newton"
+    if cold:
+        p, centre = problem.n_theta, w0[-problem.n_theta:]
+        box_l, box_u = lbx.copy(), ubx.copy()
+        box_l[-p:] = np.maximum(lbx[-p:], centre - COLD_BOX)
+        box_u[-p:] = np.minimum(ubx[-p:], centre + COLD_BOX)
+        sol, stats, iterations, hessian = _ipopt(problem, solver, w0, box_l, box_u, fallback)
+        q = np.asarray(sol["x"], dtype=float).ravel()[-p:]
+        edge = ((q <= box_l[-p:] + 1e-6) & (box_l[-p:] > lbx[-p:])) | (
+            (q >= box_u[-p:] - 1e-6) & (box_u[-p:] < ubx[-p:]))
+        if np.any(edge):  # released: the exact Hessian from the box's solution
+            sol, stats, more, _ = _ipopt(problem, problem.exact_solver(), sol["x"], lbx, ubx,
+                                         False, sol)
+            iterations, hessian = iterations + more, "exact"
+    else:
+        sol, stats, iterations, hessian = _ipopt(problem, solver, w0, lbx, ubx, fallback)
+    w = np.asarray(sol["x"], dtype=float).ravel()
+    x, theta = problem.split(w)
+    return Fit(theta=theta, x=x, w=w, success=bool(stats.get("success", False)),
+               status=str(stats.get("return_status", "unknown")), iterations=iterations,
+               wall_time_s=time.perf_counter() - tic, cost=float(sol["f"]), hessian=hessian)
+
+
+def _ipopt(problem: EstimationProblem, solver: ca.Function, w0, lbx: np.ndarray,
+           ubx: np.ndarray, fallback: bool, warm: dict | None = None):
+    """``solver`` from ``w0`` within ``[lbx, ubx]`` (with the multipliers of the solution
+    ``warm``, if given); with ``fallback``, an unconverged solve goes on with the exact
+    Hessian. Returns the solution, the last solver's statistics, the iterations and the
+    Hessian last used."""
+    multipliers = {} if warm is None else {"lam_x0": warm["lam_x"], "lam_g0": warm["lam_g"]}
     with interruptible():
-        sol = solver(x0=w0, p=problem.data, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        sol = solver(x0=np.clip(np.asarray(w0, dtype=float).ravel(), lbx, ubx),
+                     p=problem.data, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0, **multipliers)
     stats = solver.stats()
-    iterations += int(stats.get("iter_count", 0))
+    iterations, hessian = int(stats.get("iter_count", 0)), "gauss-newton"
     if fallback and not stats.get("success", False):
         # The Gauss-Newton steps leave out the constraints' curvature; where the log starts
         # on the kink of a smoothed friction law they may cycle. The exact Hessian (with
@@ -626,8 +737,5 @@ def solve(problem: EstimationProblem, model: Model, log: RunLog,
                          lam_x0=sol["lam_x"], lam_g0=sol["lam_g"])
         stats = solver.stats()
         iterations += int(stats.get("iter_count", 0))
-    w = np.asarray(sol["x"], dtype=float).ravel()
-    x, theta = problem.split(w)
-    return Fit(theta=theta, x=x, w=w, success=bool(stats.get("success", False)),
-               status=str(stats.get("return_status", "unknown")), iterations=iterations,
-               wall_time_s=time.perf_counter() - tic, cost=float(sol["f"]), hessian=hessian)
+    return sol, stats, iterations, hessian
+

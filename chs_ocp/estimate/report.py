@@ -45,32 +45,41 @@ def jacobians(problem: EstimationProblem) -> ca.Function:
     return ca.Function("jacobians", [w, data], [ca.jacobian(r, w), ca.jacobian(g, w)])
 
 
-def covariance(problem: EstimationProblem, fit: Fit,
-               jacs: ca.Function | None = None) -> np.ndarray:
+def covariance(problem: EstimationProblem, fit: Fit, jacs: ca.Function | None = None,
+               variables: np.ndarray | None = None) -> np.ndarray:
     """Posterior covariance (p, p) of the scaled parameters ``q = theta / sigma_prior`` at
     the fit, with the prior rows (whether or not the fit had them: it is then defined
     whatever the log says, and :func:`identifiability` reads the log's own information from
     it). NaN if the KKT matrix is singular (a state that nothing determines: not expected
     with the start rows of :mod:`chs_ocp.estimate.problem`). ``jacs``: :func:`jacobians` of
-    the program, if built already."""
+    the program, if built already. ``variables``: indices into the program's variables
+    ``w`` whose joint covariance (n, n) is returned instead (the moving-horizon estimator's
+    last node and keys; positive semi-definite within rounding)."""
     p = problem.n_theta
+    n_w = fit.w.size
+    chosen = np.arange(n_w - p, n_w) if variables is None else np.asarray(variables)
     jacs = jacobians(problem) if jacs is None else jacs
     jr, jg = (ca.sparsify(ca.DM(m)) for m in jacs(fit.w, problem.data))
-    if jr.size1() == problem.n_measurements + problem.n_start:  # a fit without prior rows
-        rows = ca.DM(p, fit.w.size)
+    if jr.size1() == problem.n_measurements + problem.n_start + problem.n_arrival:
+        rows = ca.DM(p, n_w)  # a fit without prior rows: the prior's
         for k in range(p):
-            rows[k, fit.w.size - p + k] = 1.0
+            rows[k, n_w - p + k] = 1.0
         jr = ca.vertcat(jr, rows)
-    n_w, n_g = fit.w.size, jg.size1()
+    n_g = jg.size1()
     kkt = ca.vertcat(ca.horzcat(ca.mtimes(jr.T, jr), jg.T),
                      ca.horzcat(jg, ca.DM(n_g, n_g)))
-    rhs = ca.DM(n_w + n_g, p)
-    for k in range(p):
-        rhs[n_w - p + k, k] = 1.0
-    solution = np.asarray(ca.solve(kkt, rhs, "qr"), dtype=float)
-    cov = 0.5 * (solution[n_w - p : n_w, :] + solution[n_w - p : n_w, :].T)
-    if not np.all(np.isfinite(cov)) or np.any(np.linalg.eigvalsh(cov) <= 0.0):
-        return np.full((p, p), np.nan)
+    rhs = ca.DM(n_w + n_g, chosen.size)
+    for k, index in enumerate(chosen):
+        rhs[int(index), k] = 1.0
+    solution = np.asarray(ca.solve(kkt, rhs, "qr"), dtype=float)[chosen]
+    cov = 0.5 * (solution + solution.T)
+    if not np.all(np.isfinite(cov)):
+        return np.full(cov.shape, np.nan)
+    eig = np.linalg.eigvalsh(cov)
+    # the keys' covariance is positive definite; a joint one with states may be singular
+    # within rounding (fast states that forget their start are functions of the others)
+    if np.any(eig <= 0.0) if variables is None else np.any(eig < -1e-9 * eig.max()):
+        return np.full(cov.shape, np.nan)
     return cov
 
 
