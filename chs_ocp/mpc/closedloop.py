@@ -17,15 +17,17 @@ import numpy as np
 
 from chs_ocp.config.declare import declared, integer, quantity
 from chs_ocp.control.pathfollow import run_closed_loop
+from chs_ocp.estimate.horizon import MovingHorizonEstimator
 from chs_ocp.mine.clearance import exact_clearances
 from chs_ocp.mine.layout import MineLayout
 from chs_ocp.mpc.controller import NMPC
 from chs_ocp.mpc.limits import active_limits
 from chs_ocp.mpc.reference import PlanReference
 from chs_ocp.physics.model import Model
+from chs_ocp.sim.interrupt import interruptible
 from chs_ocp.sim.results import Result
 
-__all__ = ["NoiseSpec", "NoisySensor", "run_nmpc"]
+__all__ = ["NoiseSpec", "NoisySensor", "estimation_metrics", "run_nmpc"]
 
 
 @declared
@@ -69,24 +71,36 @@ class NoisySensor:
         The controller.
     noise : NoiseSpec
         The noise.
+    estimator : MovingHorizonEstimator, optional
+        The floor's estimator, given every measured state and the input it got.
     """
 
-    def __init__(self, controller: NMPC, noise: NoiseSpec) -> None:
+    def __init__(self, controller: NMPC, noise: NoiseSpec,
+                 estimator: MovingHorizonEstimator | None = None) -> None:
         self.controller = controller
         self.noise = noise
+        self.estimator = estimator
         self.reset()
 
     def reset(self) -> None:
-        """Restart the noise sequence and the controller."""
+        """Restart the noise sequence, the controller and the estimator."""
         self._rng = np.random.default_rng(self.noise.seed)
         self.controller.reset()
+        if self.estimator is not None:
+            self.estimator.reset()
 
     def step(self, t: float, x) -> np.ndarray:
-        """The controller's input for the measured state."""
+        """The controller's input for the measured state (which the estimator, if any, takes
+        with that input)."""
         x = np.asarray(x, dtype=float)
         sigma = self.noise.sigma(self.controller.model.n_mbc)  # on the 6N plant states
         sigma = np.concatenate([sigma, np.zeros(x.size - sigma.size)])  # no extra-state noise
-        return self.controller.step(t, x + sigma * self._rng.standard_normal(x.shape))
+        measured = x + sigma * self._rng.standard_normal(x.shape)
+        u = self.controller.step(t, measured)
+        if self.estimator is not None:
+            with interruptible():
+                self.estimator.update(t, measured, u)
+        return u
 
     __call__ = step
 
@@ -156,6 +170,7 @@ def run_nmpc(
     noise: NoiseSpec | None = None,
     progress: Callable[..., None] | None = None,
     route_tolerance: float = 1.0,
+    estimator: MovingHorizonEstimator | None = None,
 ) -> Result:
     """Run the NMPC on the plant and measure it.
 
@@ -179,6 +194,11 @@ def run_nmpc(
     route_tolerance : float
         The route is completed when every MBC's final progress is within this of its stop
         point (``controller.stop_progress``) [m].
+    estimator : MovingHorizonEstimator, optional
+        The floor estimated beside the NMPC: outputs ``floor_<key>`` (the estimate in use at
+        every sample; the model file's before the first window) and ``floor_<key>_low``,
+        ``floor_<key>_high`` (its 95 % interval), ``plant_<key>`` (the plant's value), and the
+        metric ``estimation`` (:func:`estimation_metrics`).
 
     Returns
     -------
@@ -203,7 +223,7 @@ def run_nmpc(
         minus the plan's duration). ``success``: the run completed,
         the route too, no body touched a pillar and every dolly stayed within its travel.
     """
-    sensor = NoisySensor(controller, NoiseSpec() if noise is None else noise)
+    sensor = NoisySensor(controller, NoiseSpec() if noise is None else noise, estimator)
     period = controller.options.period
 
     def report(step: int, t: float, t_end: float) -> None:
@@ -229,6 +249,9 @@ def run_nmpc(
         result.outputs.update(outputs)
         metrics.update(tracking)
     metrics.update(controller.statistics())
+    if estimator is not None:
+        outputs, metrics["estimation"] = estimation_metrics(estimator, plant, result.t)
+        result.outputs.update(outputs)
     stop = controller.stop_progress
     final = np.array([result.outputs[f"s_{i + 1}"][-1] for i in range(plant.n_mbc)])
     completed = bool(stop is not None and np.all(final >= stop - route_tolerance))
@@ -254,6 +277,48 @@ def run_nmpc(
         "kinematics": {k: list(v) for k, v in vars(controller.kinematics).items()},
     }
     return result
+
+
+def estimation_metrics(estimator: MovingHorizonEstimator, plant: Model,
+                       t: np.ndarray) -> tuple[dict[str, np.ndarray], dict]:
+    """The estimate over the run's times ``t`` (K,) as outputs (:func:`run_nmpc`) and its
+    summary against the plant's floor: the estimator's :meth:`summary`, ``plant_values``,
+    ``final_error`` (estimate minus plant) and ``final_error_in_std``, and the time from which
+    every key stayed within three standard deviations of the plant's value
+    (``converged_s``; None if never)."""
+    history = estimator.history()
+    keys = estimator.fit_options.floor_keys
+    truth = np.array([getattr(plant.params.terrain, k) for k in keys])
+    # the estimate in use at every sample: that of the last window solved by then
+    theta = np.tile(estimator.file_values, (t.size, 1))
+    std = np.full(theta.shape, np.nan)
+    if history["t"].size:
+        index = np.searchsorted(history["t"], t, side="right") - 1
+        used = index >= 0
+        theta[used], std[used] = history["theta"][index[used]], history["std"][index[used]]
+    outputs = {}
+    for k, key in enumerate(keys):
+        outputs[f"floor_{key}"] = theta[:, k]
+        outputs[f"floor_{key}_low"] = theta[:, k] - 1.96 * std[:, k]
+        outputs[f"floor_{key}_high"] = theta[:, k] + 1.96 * std[:, k]
+        outputs[f"plant_{key}"] = np.full(t.size, truth[k])
+    summary = estimator.summary()
+    final = np.asarray(summary["final"])
+    with np.errstate(invalid="ignore"):
+        inside = np.all(np.abs(history["theta"] - truth) <= 3.0 * history["std"], axis=1)
+    since = None
+    if inside.size and inside[-1]:
+        outside = np.flatnonzero(~inside)
+        since = float(history["t"][outside[-1] + 1 if outside.size else 0])
+    summary.update({
+        "plant_values": truth.tolist(),
+        "final_error": (final - truth).tolist(),
+        "final_error_in_std": [None if s is None else float((f - v) / s)
+                               for f, v, s in zip(final, truth, summary["final_std"],
+                                                  strict=True)],
+        "converged_s": since,
+    })
+    return outputs, summary
 
 
 def _why(metrics: dict) -> str:

@@ -19,6 +19,9 @@ Schema (SI units; every key optional except ``t_final``; the defaults are shown)
     position = 0.0              # (standard deviations) [m], heading_deg [deg],
     seed = 0                    # velocity [m/s]; seeded
 
+    [mpc.estimation]            # chs_ocp.estimate.horizon.HorizonOptions: the floor estimated
+    window = 6.0                # beside the NMPC, window after window [s]
+
 :class:`MpcTable` is an :class:`chs_ocp.mpc.options.MPCOptions` with the run's own keys
 (keyword-only), so the option keys are declared once; :meth:`MpcTable.options` returns the
 controller's options alone.
@@ -32,6 +35,7 @@ from typing import Self
 from pydantic import model_validator
 
 from chs_ocp.config.declare import RuleError, declared, fields_of, option, quantity, table
+from chs_ocp.estimate.horizon import HorizonOptions
 from chs_ocp.mpc.closedloop import NoiseSpec
 from chs_ocp.mpc.options import MPCOptions
 
@@ -69,6 +73,9 @@ class MpcTable(MPCOptions):
         (:meth:`chs_ocp.mpc.reference.PlanReference.halt`); None: never.
     noise : NoiseSpec
         Measurement noise.
+    estimation : HorizonOptions or None
+        The moving-horizon estimator of the floor beside the NMPC
+        (:class:`chs_ocp.estimate.horizon.MovingHorizonEstimator`); None: none.
     """
 
     _: dataclasses.KW_ONLY
@@ -88,6 +95,8 @@ class MpcTable(MPCOptions):
              "stopped (default: never)", default=None, gt=0.0, le=100.0, usual=(0.1, 2.0))
     noise: NoiseSpec = table("measurement noise (standard deviations), seeded",
                              default_factory=NoiseSpec)
+    estimation: HorizonOptions | None = table("moving-horizon estimation of the floor beside "
+                                              "the NMPC (default: none)", default=None)
 
     @model_validator(mode="after")
     def _periods(self) -> Self:

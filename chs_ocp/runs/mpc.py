@@ -33,7 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
+from chs_ocp.config.declare import ParameterError
 from chs_ocp.control.pathfollow import PathTracker, offset_state
+from chs_ocp.estimate.horizon import HorizonOptions, MovingHorizonEstimator
 from chs_ocp.mpc.closedloop import NoiseSpec, run_nmpc
 from chs_ocp.mpc.controller import NMPC
 from chs_ocp.mpc.kinematic_model import IdentificationError
@@ -75,6 +77,9 @@ class MpcSpec:
         Plan time per second of the run [-].
     plan_deviation_max : float or None
         Farthest an MBC may stray from the plan before the train is stopped [m].
+    estimation : HorizonOptions or None
+        The moving-horizon estimator of the floor beside the NMPC (``[mpc.estimation]``), or
+        None.
     """
 
     options: MPCOptions
@@ -85,6 +90,7 @@ class MpcSpec:
     plan: Path | None = None
     plan_rate: float = 1.0
     plan_deviation_max: float | None = None
+    estimation: HorizonOptions | None = None
 
 
 def mpc_spec(scenario: Scenario) -> MpcSpec:
@@ -108,7 +114,7 @@ def mpc_spec(scenario: Scenario) -> MpcSpec:
             else Path(os.path.normpath(Path(scenario.source).parent / table.plan)))
     return MpcSpec(table.options(), table.noise, table.t_final, table.initial_offset,
                    table.initial_heading_deg, plan, table.plan_rate,
-                   table.plan_deviation_max)
+                   table.plan_deviation_max, table.estimation)
 
 
 def _first_difference(stored: dict, actual: dict, prefix: str = "") -> str:
@@ -234,10 +240,18 @@ def run_mpc(scenario: Scenario, out_dir: str | os.PathLike | None = None,
         raise scenario.error(f"mpc.{match.group(1)}" if match else "mpc", str(exc)) from exc
     except RuntimeError as exc:  # compile = "jit" without a working C compiler
         raise scenario.error("mpc.compile", str(exc).splitlines()[0]) from exc
+    try:
+        estimator = (None if spec.estimation is None
+                     else MovingHorizonEstimator(nominal, spec.estimation, spec.options.period))
+    except ParameterError as exc:  # a window the control period does not fit
+        raise scenario.error(f"mpc.estimation.{exc.fields[0]}", exc.detail) from exc
     result = run_nmpc(plant, controller, x0, spec.t_final, scenario.mine, spec.noise,
-                      progress)
+                      progress, estimator=estimator)
     result.metadata["mpc"] = {
-        **{k: v for k, v in dataclasses.asdict(spec).items() if k not in ("options", "plan")},
+        **{k: v for k, v in dataclasses.asdict(spec).items()
+           if k not in ("options", "plan", "estimation")},
+        "estimation": (None if spec.estimation is None
+                       else to_jsonable(dataclasses.asdict(spec.estimation))),
         "plan": None if spec.plan is None else str(spec.plan),
         "options": {k: (str(v) if k == "structure" else v)
                     for k, v in dataclasses.asdict(spec.options).items()},

@@ -222,7 +222,9 @@ def plot_result(result: Result, model: Model, out_dir: str | os.PathLike,
         ``tail``) ``dollies.png``, ``normal_forces.png``, ``pin_forces.png``; when the result
         has the outputs, ``tracking.png`` (``ey_i``, ``epsi_i``), ``clearances.png``
         (``clearance_mbc_i``, ``clearance_pig_i``) and ``controller.png``
-        (``mpc_solve_time_s``, ``mpc_iterations``, ``mpc_max_slack_m``).
+        (``mpc_solve_time_s``, ``mpc_iterations``, ``mpc_max_slack_m``),
+        ``floor_estimate.png`` (``floor_<key>``, ``plant_<key>``: the floor estimated beside
+        the NMPC).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -233,4 +235,29 @@ def plot_result(result: Result, model: Model, out_dir: str | os.PathLike,
             if params.n_pig >= min_pig and _has_data(result, params, panels):
                 fig = _time_figure(result, params, figure_title(result, params, what), panels)
                 written.append(save_png(fig, out / name))
+        keys = [name.removeprefix("plant_") for name in result.outputs
+                if name.startswith("plant_")]
+        if keys:
+            fig = _floor_figure(result, keys, figure_title(result, params, "Floor estimate"))
+            written.append(save_png(fig, out / "floor_estimate.png"))
     return written
+
+
+def _floor_figure(result: Result, keys: Sequence[str], title: str) -> Figure:
+    """The floor estimated beside the NMPC (outputs ``floor_<key>``, its 95 % interval
+    ``floor_<key>_low`` / ``_high``, the plant's ``plant_<key>``), one panel per key."""
+    fig = new_figure((9.0, 0.8 + 2.0 * len(keys)))
+    axes = fig.subplots(len(keys), 1, sharex=True, squeeze=False)[:, 0]
+    t = result.t
+    for ax, key in zip(axes, keys, strict=True):
+        out = result.outputs
+        ax.fill_between(t, out[f"floor_{key}_low"], out[f"floor_{key}_high"], color="C0",
+                        alpha=0.2, linewidth=0, label="95 % interval")
+        ax.plot(t, out[f"floor_{key}"], color="C0", label="estimate in use")
+        ax.plot(t, out[f"plant_{key}"], "k--", linewidth=1.0, label="plant")
+        ax.set_ylabel(key.replace("_deg", " [deg]").replace("shear_modulus", "K [m]"))
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    axes[-1].set_xlabel("time $t$ [s]")
+    axes[-1].set_xlim(t[0], t[-1])
+    fig.suptitle(title)
+    return fig
