@@ -71,7 +71,7 @@ from chs_ocp.runs.estimate import estimate_command
 from chs_ocp.runs.saved import format_value, saved_model, summary_table
 from chs_ocp.runs.scenario import RunKind, load_scenario
 from chs_ocp.runs.schema import FILE_KINDS, schema_text
-from chs_ocp.sim.interrupt import end_with_parent, stop_signals
+from chs_ocp.sim.interrupt import end_with_parent, signals_received, stop_signals
 from chs_ocp.sim.results import load_result
 from chs_ocp.sweep.command import add_arguments as add_sweep_arguments
 from chs_ocp.sweep.command import show_sweep, sweep_command
@@ -367,20 +367,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "quiet", True):
         logger.addHandler(handler)
         logger.setLevel(logging.INFO)
+    mark = signals_received()
     try:
         with warnings.catch_warnings(), stop_signals():
             end_with_parent()  # a sweep's case: stop with the worker that started it
             warnings.simplefilter("always", SchemaNotice)
             warnings.showwarning = _one_line_notice
-            return _COMMANDS.get(args.command, _run)(args)
+            code = _COMMANDS.get(args.command, _run)(args)
+        if signals_received() == mark:
+            return code
+        return _interrupted()  # a stop signal some library call swallowed: not a normal end
     except (UsageError, InputFileError) as exc:
         print(f"chs-ocp: error: {exc}", file=sys.stderr)
     except OSError as exc:
         print(f"chs-ocp: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
     except KeyboardInterrupt:
-        print("chs-ocp: interrupted (files written so far are kept)", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except Exception as exc:  # a bug: the traceback for the report, and its own exit code
+        return _interrupted()
+    except Exception as exc:
+        if signals_received() != mark:  # a stop signal that numpy or CasADi turned into an error
+            return _interrupted()
+        # a bug: the traceback for the report, and its own exit code
         traceback.print_exc()
         print(f"chs-ocp: internal error: {type(exc).__name__}: {exc} (a bug: please report "
               "it with the traceback above)", file=sys.stderr)
@@ -389,6 +395,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         logger.removeHandler(handler)
         logger.setLevel(level)
     return EXIT_BAD_INPUT
+
+
+def _interrupted() -> int:
+    print("chs-ocp: interrupted (files written so far are kept)", file=sys.stderr)
+    return EXIT_INTERRUPTED
 
 
 _T_FINAL_TABLE = {RunKind.SIMULATE: "simulate", RunKind.MPC: "mpc"}

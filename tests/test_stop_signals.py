@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from chs_ocp.sim.interrupt import interruptible, stop_signals
+from chs_ocp.sim.interrupt import DeferredStop, interruptible, signals_received, stop_signals
 from chs_ocp.sim.results import load_result
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
@@ -52,6 +52,50 @@ def test_a_stop_signal_inside_a_casadi_call_is_an_interrupt(solver, signum):
     with stop_signals(), pytest.raises(RuntimeError, match="IpoptInterface"):
         with interruptible():
             raise RuntimeError("Error in Function::call for 'solver' [IpoptInterface]")
+
+
+def _converting_solver(signum: int) -> None:
+    """What numpy's conversion of a CasADi matrix does with an interrupt raised inside it."""
+    try:
+        _swallowing_solver(signum)
+    finally:
+        raise SystemError("<function DM.__array__> returned a result with an exception set")
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupt_turned_into_another_error_is_an_interrupt(signum):
+    with stop_signals(), pytest.raises(KeyboardInterrupt):
+        with interruptible():
+            _converting_solver(signum)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_time_loop_stops_at_its_next_check_not_where_the_signal_lands(signum):
+    """Inside DeferredStop the signal is noted and counted; the loop's check raises; a signal
+    after the last check is raised when the block ends; CasADi calls still stop at once."""
+    mark = signals_received()
+    reached = []
+    with stop_signals(), pytest.raises(KeyboardInterrupt):
+        with DeferredStop() as stop:
+            os.kill(os.getpid(), signum)
+            time.sleep(0.2)  # the handler has run: nothing was raised in the middle
+            reached.append("after the signal")
+            assert stop.pending()
+            stop.check()
+            reached.append("after the check")
+    assert reached == ["after the signal"] and signals_received() == mark + 1
+    with stop_signals(), pytest.raises(KeyboardInterrupt):
+        with DeferredStop():
+            os.kill(os.getpid(), signum)
+            time.sleep(0.2)
+            reached.append("end of the block")
+    assert reached[-1] == "end of the block"
+    with stop_signals(), DeferredStop() as stop, pytest.raises(KeyboardInterrupt):
+        with interruptible():
+            _swallowing_solver(signum)
+    assert not stop.pending()  # the interrupt was raised by interruptible()
+    with stop_signals(), DeferredStop() as stop:
+        stop.check()  # no signal: nothing raised
 
 
 def _run_until(out: Path, line_start: str, *sets: str, scenario: Path = SHORT,

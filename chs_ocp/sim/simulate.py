@@ -53,7 +53,7 @@ from chs_ocp.sim.integrators import (
     short_error,
     spectral_radius,
 )
-from chs_ocp.sim.interrupt import interruptible
+from chs_ocp.sim.interrupt import DeferredStop, interruptible
 from chs_ocp.sim.results import Result
 
 __all__ = [
@@ -180,48 +180,52 @@ def simulate(
     build_time = time.perf_counter() - tic
     wall_start += build_time  # building (and compiling) is not part of the time loop
     try:
-        for k in range(n_steps):
-            t0, t1 = float(grid[k]), float(grid[k + 1])
-            if k == 0:
-                u = u_first
-            else:
-                tic = time.perf_counter()
-                u = control_at(k, t0, xs[-1].copy())
-                t_ctrl += time.perf_counter() - tic
-            us.append(u)
-            if not np.all(np.isfinite(u)):
-                stop_reason = "non_finite_control"
-                message = f"non-finite input {u} at t = {t0:.6g} s"
-                break
-            tic = time.perf_counter()
-            try:
-                # a stop signal inside the integrator is a KeyboardInterrupt, whether CasADi
-                # reports it as a failure or (CVODES retrying a failed right-hand side) not
-                with interruptible():
-                    xf = integ(x0=xs[-1], u=u, p=t1 - t0)["xf"]
-            except RuntimeError as err:
-                stop_reason, solver_error = "solver_failure", str(err)
-                message = (
-                    f"{meth.value} failed on the interval [{t0:.6g}, {t1:.6g}] s: "
-                    f"{short_error(solver_error)}"
-                )
-                break
-            finally:
-                t_integ += time.perf_counter() - tic
-            add_counters(counters, integ.stats())
-            x = np.asarray(xf, dtype=float).ravel()
-            if not np.all(np.isfinite(x)):
-                stop_reason = "non_finite_state"
-                message = f"non-finite state after the interval [{t0:.6g}, {t1:.6g}] s"
-                break
-            xs.append(x)
-            if check is not None:
-                reason = check(x.copy())
-                if reason:
-                    stop_reason, message = "event", str(reason)
+        # a stop signal stops the loop between intervals (DeferredStop) or inside CasADi
+        # (interruptible): never in the middle of numpy's conversion of its results
+        with DeferredStop() as stop:
+            for k in range(n_steps):
+                t0, t1 = float(grid[k]), float(grid[k + 1])
+                if k == 0:
+                    u = u_first
+                else:
+                    tic = time.perf_counter()
+                    u = control_at(k, t0, xs[-1].copy())
+                    t_ctrl += time.perf_counter() - tic
+                us.append(u)
+                if not np.all(np.isfinite(u)):
+                    stop_reason = "non_finite_control"
+                    message = f"non-finite input {u} at t = {t0:.6g} s"
                     break
-            if progress is not None:
-                progress(k + 1, t1, float(t_final))
+                tic = time.perf_counter()
+                try:
+                    # a stop signal inside the integrator is a KeyboardInterrupt, whether CasADi
+                    # reports it as a failure or (CVODES retrying a failed right-hand side) not
+                    with interruptible():
+                        xf = integ(x0=xs[-1], u=u, p=t1 - t0)["xf"]
+                except RuntimeError as err:
+                    stop_reason, solver_error = "solver_failure", str(err)
+                    message = (
+                        f"{meth.value} failed on the interval [{t0:.6g}, {t1:.6g}] s: "
+                        f"{short_error(solver_error)}"
+                    )
+                    break
+                finally:
+                    t_integ += time.perf_counter() - tic
+                add_counters(counters, integ.stats())
+                x = np.asarray(xf, dtype=float).ravel()
+                if not np.all(np.isfinite(x)):
+                    stop_reason = "non_finite_state"
+                    message = f"non-finite state after the interval [{t0:.6g}, {t1:.6g}] s"
+                    break
+                xs.append(x)
+                if check is not None:
+                    reason = check(x.copy())
+                    if reason:
+                        stop_reason, message = "event", str(reason)
+                        break
+                if progress is not None:
+                    progress(k + 1, t1, float(t_final))
+                stop.check()
     except KeyboardInterrupt:
         stop_reason, message = "interrupted", "interrupted"
     wall = time.perf_counter() - wall_start
