@@ -201,7 +201,20 @@ class TrimOptions:
 
 
 class TrimError(ValueError):
-    """No trim exists (or none was found) for the requested speed and radius."""
+    """No trim exists (or none was found) for the requested speed and radius.
+
+    Attributes
+    ----------
+    kind : str
+        Why: ``"geometry"`` (the train does not fit on the path: a pig out of reach, a dolly
+        beyond its travel), ``"traction"`` (the rootfinder found no steady turn: the tracks
+        cannot hold it) or ``"track speed"`` (the turn needs a track beyond
+        ``TrimOptions.max_track_speed``).
+    """
+
+    def __init__(self, message: str, kind: str) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass(frozen=True)
@@ -349,17 +362,17 @@ def trim(
     what = f"no trim at speed {speed:g} m/s and radius {radius:g} m"
     problem = model.check_state(x) if np.all(np.isfinite(x)) else "non-finite state"
     if problem:
-        raise TrimError(f"{what}: the train does not fit on the path ({problem})")
+        raise TrimError(f"{what}: the train does not fit on the path ({problem})", "geometry")
     if not norm <= opts.tol:
         raise TrimError(
             f"{what}: the rootfinder did not converge (residual {norm:.2e} > tol {opts.tol:g}); "
-            "the tracks cannot hold this turn"
+            "the tracks cannot hold this turn", "traction"
         )
     fastest = float(np.max(np.abs(u)))
     if fastest > opts.max_track_speed:
         raise TrimError(
             f"{what}: it needs a track speed of {fastest:.3f} m/s, beyond the limit "
-            f"max_track_speed = {opts.max_track_speed:g} m/s"
+            f"max_track_speed = {opts.max_track_speed:g} m/s", "track speed"
         )
     return Trim(x=x, u=u, speed=float(speed), radius=float(radius), path=path,
                 sideslip=beta, arc=arc, e_d=e_d, residual=norm)
