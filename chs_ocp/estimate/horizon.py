@@ -116,6 +116,9 @@ class HorizonOptions:
         Radau points per control period.
     max_iter : int
         Iteration limit of a solve.
+    guard : bool
+        Whether the NMPC's steering guard checks each estimate and stops the train before a
+        turn the estimated floor cannot hold (:mod:`chs_ocp.mpc.guard`).
     """
 
     keys: tuple[str, ...] = option("floor keys estimated online", default=DEFAULT_KEYS)
@@ -137,6 +140,8 @@ class HorizonOptions:
     collocation_degree: int = integer("Radau points per control period", default=3, ge=1,
                                       le=5)
     max_iter: int = integer("iteration limit of a solve", default=100, ge=1, le=1000)
+    guard: bool = option("stop the train before a turn the estimated floor cannot hold",
+                         default=True)
 
     @field_validator("keys", mode="before")
     @classmethod

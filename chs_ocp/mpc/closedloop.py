@@ -21,6 +21,7 @@ from chs_ocp.estimate.horizon import MovingHorizonEstimator
 from chs_ocp.mine.clearance import exact_clearances
 from chs_ocp.mine.layout import MineLayout
 from chs_ocp.mpc.controller import NMPC
+from chs_ocp.mpc.guard import SteeringGuard
 from chs_ocp.mpc.limits import active_limits
 from chs_ocp.mpc.reference import PlanReference
 from chs_ocp.physics.model import Model
@@ -73,13 +74,19 @@ class NoisySensor:
         The noise.
     estimator : MovingHorizonEstimator, optional
         The floor's estimator, given every measured state and the input it got.
+    guard : bool
+        With an estimator: check each of its estimates with a :class:`SteeringGuard`.
     """
 
     def __init__(self, controller: NMPC, noise: NoiseSpec,
-                 estimator: MovingHorizonEstimator | None = None) -> None:
+                 estimator: MovingHorizonEstimator | None = None, guard: bool = False) -> None:
         self.controller = controller
         self.noise = noise
         self.estimator = estimator
+        opts = controller.options
+        self.guard = (SteeringGuard(controller.model, controller.reference, opts.speed,
+                                    opts.track_speed_max)
+                      if guard and estimator is not None else None)
         self.reset()
 
     def reset(self) -> None:
@@ -99,7 +106,11 @@ class NoisySensor:
         u = self.controller.step(t, measured)
         if self.estimator is not None:
             with interruptible():
-                self.estimator.update(t, measured, u)
+                record = self.estimator.update(t, measured, u)
+                if record is not None and record.success and self.guard is not None:
+                    keys = self.estimator.fit_options.floor_keys
+                    self.guard.check(t, {f"terrain.{k}": float(v)
+                                         for k, v in zip(keys, record.theta, strict=True)})
         return u
 
     __call__ = step
@@ -198,7 +209,9 @@ def run_nmpc(
         The floor estimated beside the NMPC: outputs ``floor_<key>`` (the estimate in use at
         every sample; the model file's before the first window) and ``floor_<key>_low``,
         ``floor_<key>_high`` (its 95 % interval), ``plant_<key>`` (the plant's value), and the
-        metric ``estimation`` (:func:`estimation_metrics`).
+        metric ``estimation`` (:func:`estimation_metrics`); with its ``guard`` option the
+        :class:`chs_ocp.mpc.guard.SteeringGuard` checks every estimate (metric
+        ``steering_guard``; a stop in force means the route was not completed).
 
     Returns
     -------
@@ -223,7 +236,8 @@ def run_nmpc(
         minus the plan's duration). ``success``: the run completed,
         the route too, no body touched a pillar and every dolly stayed within its travel.
     """
-    sensor = NoisySensor(controller, NoiseSpec() if noise is None else noise, estimator)
+    sensor = NoisySensor(controller, NoiseSpec() if noise is None else noise, estimator,
+                         guard=estimator is not None and estimator.options.guard)
     period = controller.options.period
 
     def report(step: int, t: float, t_end: float) -> None:
@@ -252,9 +266,12 @@ def run_nmpc(
     if estimator is not None:
         outputs, metrics["estimation"] = estimation_metrics(estimator, plant, result.t)
         result.outputs.update(outputs)
+    if sensor.guard is not None:
+        metrics["steering_guard"] = sensor.guard.summary()
     stop = controller.stop_progress
     final = np.array([result.outputs[f"s_{i + 1}"][-1] for i in range(plant.n_mbc)])
-    completed = bool(stop is not None and np.all(final >= stop - route_tolerance))
+    completed = bool(stop is not None and np.all(final >= stop - route_tolerance)
+                     and not (sensor.guard is not None and sensor.guard.stopped))
     margin = metrics.get("min_dolly_margin_m")
     limits = active_limits(plant, result, controller.options)
     metrics.update({
@@ -324,6 +341,9 @@ def estimation_metrics(estimator: MovingHorizonEstimator, plant: Model,
 def _why(metrics: dict) -> str:
     """A short reason for an unsuccessful run that completed its time."""
     reasons = []
+    stopped = (metrics.get("steering_guard") or {}).get("stopped")
+    if stopped:
+        reasons.append(stopped["message"])
     if metrics.get("halted"):
         reasons.append(f"the NMPC stopped the plan and held the train {metrics['halted']}")
     if not metrics["route_completed"]:

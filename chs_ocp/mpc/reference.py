@@ -114,6 +114,31 @@ class PathReference:
         """Forget the progress (a new run)."""
         self._tracker = PathTracker(self.model, self.path)
         self.stop_progress = self._stop
+        self.progress: np.ndarray | None = None
+        self._route_stop: np.ndarray | None = None
+
+    def coordinate(self) -> float | None:
+        """Where MBC 1 is: its progress at the last call [m] (None before the first)."""
+        return None if self.progress is None else float(self.progress[0])
+
+    def curvature_profile(self, step: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """MBC 1's reference ahead as ``(coordinate, arc, curvature)`` on a grid of ``step``
+        [m]: progress [m], the same as arc length [m], the path's curvature [1/m]."""
+        s = np.linspace(0.0, self.path.length, max(2, int(self.path.length / step) + 1))
+        return s, s, np.asarray(self.path.point(s)[3], dtype=float)
+
+    def stop_at(self, coordinate: float) -> None:
+        """Bring the train to rest with MBC 1 at progress ``coordinate`` [m] (the others at
+        their distances behind it), if that is before where it stops now."""
+        if self.stop_progress is not None and coordinate < self.stop_progress[0]:
+            if self._route_stop is None:
+                self._route_stop = self.stop_progress
+            self.stop_progress = self.stop_progress - (self.stop_progress[0] - coordinate)
+
+    def resume(self) -> None:
+        """Undo :meth:`stop_at`: the route's own stop points again."""
+        if self._route_stop is not None:
+            self.stop_progress, self._route_stop = self._route_stop, None
 
     def halt(self, q: np.ndarray) -> str:
         """Why the train must stop now (the path reference never stops it): ``""``."""
@@ -132,6 +157,7 @@ class PathReference:
                                   .ravel()).s
         if self.stop_progress is None:
             self.stop_progress = self.path.length - (s0[0] - s0)
+        self.progress = s0
         steps = np.arange(self.horizon + 1)[:, None] * self.period * self.speed
         s = np.maximum(np.minimum(s0[None, :] + steps, self.stop_progress[None, :]),
                        s0[None, :])
@@ -322,6 +348,32 @@ class PlanReference:
         """Start from the plan's beginning (a new run)."""
         self.phases: list[float] = []
         self.held = False
+        self.phase_max = math.inf
+
+    def coordinate(self) -> float | None:
+        """Where the train is: the last phase [s of plan time] (None before the first call)."""
+        return self.phases[-1] if self.phases else None
+
+    def curvature_profile(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """MBC 1's planned motion as ``(coordinate, arc, curvature)`` at the plan's samples:
+        plan time [s], arc length of its centre [m], the curvature of its path [1/m]
+        (``dtheta / ds``; 0 where it stands)."""
+        poses = self.motion.poses[:, 0, :]
+        ds = np.hypot(*np.diff(poses[:, :2], axis=0).T)
+        dtheta = np.diff(poses[:, 2])
+        moving = ds > 1e-6
+        kappa = np.where(moving, dtheta / np.where(moving, ds, 1.0), 0.0)
+        return (np.asarray(self.motion.t, dtype=float), np.concatenate([[0.0], np.cumsum(ds)]),
+                np.concatenate([kappa, kappa[-1:]]))
+
+    def stop_at(self, coordinate: float) -> None:
+        """Bring the train to rest at the planned poses of phase ``coordinate`` [s] (checked
+        clear, as every planned pose), if that is before where it stops now."""
+        self.phase_max = min(self.phase_max, float(coordinate))
+
+    def resume(self) -> None:
+        """Undo :meth:`stop_at`: the whole plan again."""
+        self.phase_max = math.inf
 
     def phase(self, q: np.ndarray) -> float:
         """The plan time nearest the measured poses ``q`` (3N,), at or after the last phase
@@ -329,7 +381,7 @@ class PlanReference:
         t = self.motion.t
         last = self.phases[-1] if self.phases else float(t[0])
         inside = (t >= last) & (t <= last + self.window)
-        candidates = np.concatenate([[last], t[inside]])
+        candidates = np.minimum(np.concatenate([[last], t[inside]]), self.phase_max)
         poses, _, _ = self.motion.at(candidates)
         measured = q.reshape(self.model.n_mbc, 3)[:, :2]
         distance = np.sum((poses[:, :, :2] - measured) ** 2, axis=(1, 2))
@@ -369,8 +421,9 @@ class PlanReference:
         tau = self.phase(q)
         self.phases.append(tau)
         times = tau + self.rate * self.period * np.arange(self.horizon + 1)
-        poses, dollies, tracks = self.motion.at(times)
+        poses, dollies, tracks = self.motion.at(np.minimum(times, self.phase_max))
         poses[:, :, 2] = _unwrap_to(poses[:, :, 2], q.reshape(self.model.n_mbc, 3)[:, 2])
+        tracks[times >= self.phase_max] = 0.0  # at rest where the plan was stopped
         return Horizon(poses, np.clip(self.rate * tracks[:-1], -self.track_speed_max,
                                       self.track_speed_max), dollies)
 
