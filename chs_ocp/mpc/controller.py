@@ -148,6 +148,7 @@ class NMPC:
                              f"{0.5 * (dolly.travel_max - dolly.travel_min)} m)")
         self.kinematics = kin = (identify_kinematics(model, opts.speed, opts.design_radius)
                                  if kinematics is None else kinematics)
+        self._identified = kin
         if reference is not None and stop_progress is not None:
             raise ValueError("NMPC: stop_progress is the path reference's; a reference given "
                              "has its own stop points")
@@ -211,8 +212,22 @@ class NMPC:
         return build_nlp(self.model, prediction, free, solver_options=solver_opts, **kwargs)
 
     # ------------------------------------------------------------------ state of the loop
+    def update_kinematics(self, kin: KinematicParams) -> None:
+        """Predict with other kinematic coefficients from the next period on (identified at
+        a floor estimated online): the programs take them as parameters, nothing is built
+        again; the path reference's feed-forward and sideslip use them too. The dynamic
+        prediction keeps the model file's floor."""
+        self.kinematics = kin
+        for agent in self._agents:
+            if isinstance(agent.prediction, KinematicPrediction):
+                agent.prediction.update(kin)
+        if isinstance(self.reference, PathReference):
+            self.reference.kinematics = kin
+
     def reset(self) -> None:
-        """Forget the plans and the applied input (a new run)."""
+        """Forget the plans, the applied input and coefficients updated since the start (a
+        new run)."""
+        self.update_kinematics(self._identified)
         self.reference.reset()
         self._u_applied: np.ndarray | None = None
         for agent in self._agents:
@@ -259,7 +274,8 @@ class NMPC:
                                    u_prev=self._u_applied[cols_u], ref=ref.poses[:, free],
                                    u_ff=u_ff[:, cols_u],
                                    dolly_ref=ref.dollies[:, list(layout.links)],
-                                   planes=planes[:, list(layout.bodies)])
+                                   planes=planes[:, list(layout.bodies)],
+                                   model=agent.prediction.values)
         start = agent.warm_start(states, guess_u, extra, self._u_applied[cols_u])
         x0, lam_x0, lam_g0 = start["x0"], start["lam_x0"], start["lam_g0"]
         # the first plan (no warm start yet) may take more than one solve's iterations (a

@@ -21,7 +21,7 @@ alone.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -118,11 +118,6 @@ class SteeringGuard:
         self.events: list[GuardEvent] = []
         self.checks = 0
 
-    def _model_at(self, floor: dict[str, float]) -> Model:
-        params = self.model.params
-        terrain = params.terrain.replace(**{k.split(".")[-1]: v for k, v in floor.items()})
-        return replace(self.model, params=params.replace(terrain=terrain))
-
     @property
     def stopped(self) -> GuardEvent | None:
         """The stop in force, if any."""
@@ -143,7 +138,7 @@ class SteeringGuard:
         if now is None:
             return None
         self.checks += 1
-        found = tightest_radius(self._model_at(floor), self.speed, self.track_speed_max,
+        found = tightest_radius(self.model.with_terrain(floor), self.speed, self.track_speed_max,
                                 rtol=1e-2)
         ahead = self.coordinate >= now
         tightest = 1.0 / max(float(np.max(self.curvature[ahead], initial=0.0)), 1e-12)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -45,6 +46,7 @@ __all__ = [
     "identify_kinematics",
     "kinematic_rates",
     "kinematic_step",
+    "parametric_kinematic_step",
 ]
 
 
@@ -87,6 +89,11 @@ class KinematicParams:
     def n_mbc(self) -> int:
         """Number of MBCs N."""
         return len(self.tread)
+
+    def coefficients(self) -> np.ndarray:
+        """``[alpha_1..N, chi_1..N, icr_offset_1..N]`` (3N,): the parameters of
+        :func:`parametric_kinematic_step`."""
+        return np.array([*self.alpha, *self.chi, *self.icr_offset], dtype=float)
 
     def subset(self, mbcs) -> KinematicParams:
         """The coefficients of some MBCs (0-based indices, in that order)."""
@@ -195,8 +202,8 @@ def kinematic_rates(kin: KinematicParams, q, u):
 
     Parameters
     ----------
-    kin : KinematicParams
-        Coefficients.
+    kin : KinematicParams or _Coefficients
+        Coefficients (numbers, or symbols: :func:`parametric_kinematic_step`).
     q : casadi.SX or MX, shape (3N,)
         Poses ``[X_1, Y_1, theta_1, X_2, …]`` [m, m, rad].
     u : casadi.SX or MX, shape (2N,)
@@ -207,7 +214,7 @@ def kinematic_rates(kin: KinematicParams, q, u):
     casadi.SX or MX, shape (3N,)
     """
     rates = []
-    for i in range(kin.n_mbc):
+    for i in range(len(kin.tread)):
         theta = q[3 * i + 2]
         right, left = u[2 * i], u[2 * i + 1]
         vx = kin.alpha[i] * 0.5 * (right + left)
@@ -218,13 +225,24 @@ def kinematic_rates(kin: KinematicParams, q, u):
     return ca.vertcat(*rates)
 
 
-def kinematic_step(kin: KinematicParams, dt: float, substeps: int = 1) -> ca.Function:
-    """One control period of the kinematics by classical Runge-Kutta (RK4).
+class _Coefficients(NamedTuple):
+    """Coefficients as symbols (the fields of :class:`KinematicParams`)."""
+
+    alpha: Any
+    chi: Any
+    icr_offset: Any
+    tread: tuple[float, ...]
+
+
+def parametric_kinematic_step(tread, dt: float, substeps: int = 1) -> ca.Function:
+    """One control period of the kinematics by classical Runge-Kutta (RK4), the coefficients
+    an input: a program built on it takes other coefficients (a floor estimated online)
+    without being built again.
 
     Parameters
     ----------
-    kin : KinematicParams
-        Coefficients.
+    tread : sequence of float
+        Track centre distance B of every MBC [m] (N).
     dt : float
         Period [s], > 0.
     substeps : int
@@ -234,12 +252,16 @@ def kinematic_step(kin: KinematicParams, dt: float, substeps: int = 1) -> ca.Fun
     Returns
     -------
     casadi.Function
-        ``kinematic_step(q, u) -> q_next``, SX, (3N), (2N) -> (3N).
+        ``kinematic_step(q, u, k) -> q_next``, SX, (3N), (2N), (3N) -> (3N); ``k`` is
+        :meth:`KinematicParams.coefficients`.
     """
     if not dt > 0.0 or substeps < 1:
         raise ValueError(f"dt must be > 0 and substeps >= 1, got {dt!r}, {substeps!r}")
-    q = ca.SX.sym("q", 3 * kin.n_mbc)
-    u = ca.SX.sym("u", 2 * kin.n_mbc)
+    n = len(tread)
+    q = ca.SX.sym("q", 3 * n)
+    u = ca.SX.sym("u", 2 * n)
+    k = ca.SX.sym("k", 3 * n)
+    kin = _Coefficients(k[:n], k[n : 2 * n], k[2 * n :], tuple(tread))
     h = dt / substeps
     z = q
     for _ in range(substeps):
@@ -248,7 +270,22 @@ def kinematic_step(kin: KinematicParams, dt: float, substeps: int = 1) -> ca.Fun
         k3 = kinematic_rates(kin, z + 0.5 * h * k2, u)
         k4 = kinematic_rates(kin, z + h * k3, u)
         z = z + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return ca.Function("kinematic_step", [q, u], [z], ["q", "u"], ["q_next"])
+    return ca.Function("kinematic_step", [q, u, k], [z], ["q", "u", "k"], ["q_next"])
+
+
+def kinematic_step(kin: KinematicParams, dt: float, substeps: int = 1) -> ca.Function:
+    """:func:`parametric_kinematic_step` with the coefficients ``kin`` fixed.
+
+    Returns
+    -------
+    casadi.Function
+        ``kinematic_step(q, u) -> q_next``, SX, (3N), (2N) -> (3N).
+    """
+    step = parametric_kinematic_step(kin.tread, dt, substeps)
+    q = ca.SX.sym("q", 3 * kin.n_mbc)
+    u = ca.SX.sym("u", 2 * kin.n_mbc)
+    return ca.Function("kinematic_step", [q, u], [step(q, u, kin.coefficients())],
+                       ["q", "u"], ["q_next"])
 
 
 def _state_of(q: ca.SX, n_mbc: int) -> ca.SX:

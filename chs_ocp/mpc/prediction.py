@@ -31,7 +31,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from chs_ocp.mpc.dynamic_model import dynamic_step
-from chs_ocp.mpc.kinematic_model import KinematicParams, kinematic_step
+from chs_ocp.mpc.kinematic_model import KinematicParams, parametric_kinematic_step
 from chs_ocp.physics.free_body import free_body_dae, residual_rows, unknown_scales
 from chs_ocp.physics.model import Model
 from chs_ocp.sim.collocation import Radau
@@ -109,8 +109,11 @@ class KinematicPrediction:
 
     def __init__(self, kin: KinematicParams, free: tuple[int, ...], period: float) -> None:
         self.free = tuple(free)
-        self.step = kinematic_step(kin.subset(self.free), period)
+        mine = kin.subset(self.free)
+        self.step = parametric_kinematic_step(mine.tread, period)
         self.n_state = 3 * len(self.free)
+        self.n_param = 3 * len(self.free)
+        self.values = mine.coefficients()
         self.cols = np.concatenate([np.arange(6 * i, 6 * i + 3) for i in self.free])
 
     def measured(self, x: np.ndarray) -> np.ndarray:
@@ -121,9 +124,15 @@ class KinematicPrediction:
         """Poses (3F) of a node state (symbolic or numeric, last axis)."""
         return q
 
-    def stage(self, q, u, c, q_next) -> ca.SX:
-        """Equations ``= 0`` from node ``k`` to ``k + 1``."""
-        return q_next - self.step(q, u)
+    def update(self, kin: KinematicParams) -> None:
+        """Predict with other coefficients from now on (:attr:`values`, the program's
+        ``model`` parameters: nothing is built again)."""
+        self.values = kin.subset(self.free).coefficients()
+
+    def stage(self, q, u, c, q_next, theta) -> ca.SX:
+        """Equations ``= 0`` from node ``k`` to ``k + 1`` (``theta``: the coefficients of
+        the free MBCs, :attr:`values`)."""
+        return q_next - self.step(q, u, theta)
 
     def node_rows(self, q, c) -> list[NodeRows]:
         """Rows at a node ``k >= 1`` (``c``: the extra variables of stage ``k``, None at the
@@ -132,7 +141,7 @@ class KinematicPrediction:
 
     def rollout(self, q: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The node state one period on."""
-        return np.asarray(self.step(q, u)).ravel()
+        return np.asarray(self.step(q, u, self.values)).ravel()
 
     def extra_guess(self, q: np.ndarray, u: np.ndarray, q_next: np.ndarray) -> np.ndarray:
         """Extra variables of a stage for its end states (none)."""
@@ -157,6 +166,10 @@ class DynamicPrediction:
     """
 
     mapped = True
+    n_param = 0
+    values = np.zeros(0)
+    """No program parameters: the floor is the model file's (the estimated floor as a
+    parameter is not done yet)."""
 
     def __init__(self, model: Model, period: float, degree: int, traction: float,
                  pin_force_max: float | None) -> None:

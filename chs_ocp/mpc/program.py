@@ -265,7 +265,8 @@ def build_nlp(
     parameters = Packer([("q0", (n_q,)), ("poses", (k_hor + 1, 3 * n)), ("u_prev", (2 * nf,)),
                          ("ref", (k_hor + 1, nf, 3)), ("u_ff", (k_hor, 2 * nf)),
                          ("dolly_ref", (k_hor + 1, len(links))),
-                         ("planes", (k_hor + 1, len(bodies), n_planes, 3))])
+                         ("planes", (k_hor + 1, len(bodies), n_planes, 3)),
+                         ("model", (prediction.n_param,))])  # the prediction's coefficients
     q = [ca.SX.sym(f"q_{k}", n_q) for k in range(k_hor + 1)]
     u = [ca.SX.sym(f"u_{k}", 2 * nf) for k in range(k_hor)]
     c = [ca.SX.sym(f"c_{k}", n_c) for k in range(k_hor)]
@@ -286,6 +287,7 @@ def build_nlp(
     cost = 0.0
     rate = track_accel_max * period
     q0 = p[parameters.offsets["q0"] : parameters.offsets["q0"] + n_q]
+    model_p = p[parameters.offsets["model"] : parameters.offsets["model"] + prediction.n_param]
 
     def initial() -> None:
         rows.add(q[0] - q0, 0.0, 0.0, "initial", 0)
@@ -299,7 +301,8 @@ def build_nlp(
             if mapped:
                 rows.mapped("gap", k, prediction.n_gap)
             else:
-                rows.add(prediction.stage(q[k], u[k], c[k], q[k + 1]), 0.0, 0.0, "gap", k)
+                rows.add(prediction.stage(q[k], u[k], c[k], q[k + 1], model_p), 0.0, 0.0,
+                         "gap", k)
             if stagewise:
                 rows.add(v[k + 1] - u[k], 0.0, 0.0, "gap_v", k)
         if k == 0 and stagewise:  # after stage 0's gaps

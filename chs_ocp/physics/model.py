@@ -128,6 +128,19 @@ class Model:
         seed = replace(self.params.formulation, name="seed")
         return replace(self, params=self.params.replace(formulation=seed))
 
+    def with_terrain(self, values: Mapping[str, float]) -> Model:
+        """A copy on another floor.
+
+        Parameters
+        ----------
+        values : mapping
+            Terrain keys (``"mu_y"`` or ``"terrain.mu_y"``) to values, validated as in a
+            model file.
+        """
+        changes = {key.removeprefix("terrain."): float(v) for key, v in values.items()}
+        params = self.params.replace(terrain=self.params.terrain.replace(**changes))
+        return replace(self, params=params)
+
     def with_options(self, **changes) -> Model:
         """A copy with some :class:`ModelOptions` fields changed."""
         return replace(self, options=replace(self.options, **changes))
