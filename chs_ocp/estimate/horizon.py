@@ -119,6 +119,9 @@ class HorizonOptions:
     guard : bool
         Whether the NMPC's steering guard checks each estimate and stops the train before a
         turn the estimated floor cannot hold (:mod:`chs_ocp.mpc.guard`).
+    adapt : bool
+        Whether the kinematic NMPC's coefficients are identified again at each estimate and
+        predicted with from the next period on (program parameters: nothing is rebuilt).
     """
 
     keys: tuple[str, ...] = option("floor keys estimated online", default=DEFAULT_KEYS)
@@ -141,6 +144,8 @@ class HorizonOptions:
                                       le=5)
     max_iter: int = integer("iteration limit of a solve", default=100, ge=1, le=1000)
     guard: bool = option("stop the train before a turn the estimated floor cannot hold",
+                         default=True)
+    adapt: bool = option("predict with the kinematics identified at each estimate",
                          default=True)
 
     @field_validator("keys", mode="before")

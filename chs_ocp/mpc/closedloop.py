@@ -22,6 +22,7 @@ from chs_ocp.mine.clearance import exact_clearances
 from chs_ocp.mine.layout import MineLayout
 from chs_ocp.mpc.controller import NMPC
 from chs_ocp.mpc.guard import SteeringGuard
+from chs_ocp.mpc.kinematic_model import IdentificationError, identify_kinematics
 from chs_ocp.mpc.limits import active_limits
 from chs_ocp.mpc.reference import PlanReference
 from chs_ocp.physics.model import Model
@@ -76,10 +77,14 @@ class NoisySensor:
         The floor's estimator, given every measured state and the input it got.
     guard : bool
         With an estimator: check each of its estimates with a :class:`SteeringGuard`.
+    adapt : bool
+        With an estimator and the kinematic prediction: identify the kinematics again at each
+        of its estimates and give them to the controller (:attr:`adaptations`).
     """
 
     def __init__(self, controller: NMPC, noise: NoiseSpec,
-                 estimator: MovingHorizonEstimator | None = None, guard: bool = False) -> None:
+                 estimator: MovingHorizonEstimator | None = None, guard: bool = False,
+                 adapt: bool = False) -> None:
         self.controller = controller
         self.noise = noise
         self.estimator = estimator
@@ -87,12 +92,15 @@ class NoisySensor:
         self.guard = (SteeringGuard(controller.model, controller.reference, opts.speed,
                                     opts.track_speed_max)
                       if guard and estimator is not None else None)
+        self.adapt = (adapt and estimator is not None
+                      and controller.options.prediction == "kinematic")
         self.reset()
 
     def reset(self) -> None:
         """Restart the noise sequence, the controller and the estimator."""
         self._rng = np.random.default_rng(self.noise.seed)
         self.controller.reset()
+        self.adaptations: list[dict] = []
         if self.estimator is not None:
             self.estimator.reset()
 
@@ -107,11 +115,32 @@ class NoisySensor:
         if self.estimator is not None:
             with interruptible():
                 record = self.estimator.update(t, measured, u)
-                if record is not None and record.success and self.guard is not None:
+                if record is not None and record.success:
                     keys = self.estimator.fit_options.floor_keys
-                    self.guard.check(t, {f"terrain.{k}": float(v)
-                                         for k, v in zip(keys, record.theta, strict=True)})
+                    floor = {f"terrain.{k}": float(v)
+                             for k, v in zip(keys, record.theta, strict=True)}
+                    if self.guard is not None:
+                        self.guard.check(t, floor)
+                    if self.adapt:
+                        self._adapt(t, floor)
         return u
+
+    def _adapt(self, t: float, floor: dict[str, float]) -> None:
+        """Identify the kinematics at ``floor`` and predict with them (kept as they were if
+        the floor has no steady turn at the design point)."""
+        controller = self.controller
+        opts = controller.options
+        entry: dict = {"t_s": float(t), "floor": dict(floor)}
+        try:
+            kin = identify_kinematics(controller.model.with_terrain(floor), opts.speed,
+                                      opts.design_radius)
+        except IdentificationError as exc:
+            entry["error"] = str(exc).splitlines()[0]
+        else:
+            controller.update_kinematics(kin)
+            entry.update(alpha=list(kin.alpha), chi=list(kin.chi),
+                         icr_offset=list(kin.icr_offset))
+        self.adaptations.append(entry)
 
     __call__ = step
 
@@ -211,7 +240,10 @@ def run_nmpc(
         ``floor_<key>_high`` (its 95 % interval), ``plant_<key>`` (the plant's value), and the
         metric ``estimation`` (:func:`estimation_metrics`); with its ``guard`` option the
         :class:`chs_ocp.mpc.guard.SteeringGuard` checks every estimate (metric
-        ``steering_guard``; a stop in force means the route was not completed).
+        ``steering_guard``; a stop in force means the route was not completed), with its
+        ``adapt`` option the kinematics identified again at every estimate (metric
+        ``adaptation``: updates, the estimates at which they were kept, the last ones; the
+        metadata's ``controller.kinematics`` are the last ones used).
 
     Returns
     -------
@@ -237,7 +269,8 @@ def run_nmpc(
         the route too, no body touched a pillar and every dolly stayed within its travel.
     """
     sensor = NoisySensor(controller, NoiseSpec() if noise is None else noise, estimator,
-                         guard=estimator is not None and estimator.options.guard)
+                         guard=estimator is not None and estimator.options.guard,
+                         adapt=estimator is not None and estimator.options.adapt)
     period = controller.options.period
 
     def report(step: int, t: float, t_end: float) -> None:
@@ -268,6 +301,11 @@ def run_nmpc(
         result.outputs.update(outputs)
     if sensor.guard is not None:
         metrics["steering_guard"] = sensor.guard.summary()
+    if sensor.adapt:
+        metrics["adaptation"] = {
+            "updates": sum("error" not in a for a in sensor.adaptations),
+            "kept": [a for a in sensor.adaptations if "error" in a],
+            "last": next((a for a in reversed(sensor.adaptations) if "error" not in a), None)}
     stop = controller.stop_progress
     final = np.array([result.outputs[f"s_{i + 1}"][-1] for i in range(plant.n_mbc)])
     completed = bool(stop is not None and np.all(final >= stop - route_tolerance)
