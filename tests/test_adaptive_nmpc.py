@@ -35,7 +35,7 @@ def test_new_coefficients_predict_as_a_program_built_with_them():
     file floor's back."""
     other = identify_kinematics(ONE.with_terrain(FLOOR), 0.5, 6.0)
     built = NMPC(ONE, PATH, LAYOUT, OPTIONS, kinematics=other)
-    adapted = NMPC(ONE, PATH, LAYOUT, OPTIONS)
+    adapted = NMPC(ONE, PATH, LAYOUT, OPTIONS, adaptive=True)
     solver = adapted._agents[0].layout.solver
     x = place_train(ONE, PATH, 42.0, 0.5)  # two metres into the turn
     file_u = adapted.step(0.0, x)
@@ -48,6 +48,8 @@ def test_new_coefficients_predict_as_a_program_built_with_them():
     np.testing.assert_allclose(adapted.kinematics.coefficients(),
                                identify_kinematics(ONE, 0.5, 6.0).coefficients(), rtol=1e-9)
     np.testing.assert_allclose(adapted.step(0.0, x), file_u, atol=1e-7)
+    with pytest.raises(ValueError, match="adaptive=False"):
+        built.update_kinematics(identify_kinematics(ONE, 0.5, 6.0))
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +59,7 @@ def fixed_and_adaptive():
     for adapt in (False, True):
         estimator = MovingHorizonEstimator(
             ONE, HorizonOptions(keys=KEYS, window=4.0, adapt=adapt, guard=False), 0.2)
-        runs[adapt] = run_nmpc(plant, NMPC(ONE, PATH, LAYOUT, OPTIONS),
+        runs[adapt] = run_nmpc(plant, NMPC(ONE, PATH, LAYOUT, OPTIONS, adaptive=adapt),
                                place_train(plant, PATH, 30.0, 0.5), 50.0, LAYOUT,
                                NoiseSpec(position=0.01, heading_deg=0.1, seed=2),
                                estimator=estimator)

@@ -13,8 +13,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+from estimate_logs import KEYS, ONE, ROOT, THREE, TRUE, simulated_log
 
-from chs_ocp.estimate.fit import Z95, estimate
+from chs_ocp.estimate.fit import estimate
 from chs_ocp.estimate.log import LogError, RunLog, load_log, log_from_result, pose_names
 from chs_ocp.estimate.options import EstimationOptions
 from chs_ocp.estimate.report import covariance
@@ -24,51 +25,15 @@ from chs_ocp.runs.estimate import log_window
 from chs_ocp.sim.integrators import SimOptions
 from chs_ocp.sim.simulate import simulate
 
-ROOT = Path(__file__).resolve().parents[1]
-ONE = ROOT / "models" / "mbc_coal_dust.toml"
-THREE = ROOT / "models" / "chs_3mbc.toml"
-TRUE = {"terrain.mu_y": 0.62, "terrain.friction_angle_deg": 26.0,
-        "terrain.shear_modulus": 0.03}
-KEYS = tuple(TRUE)
-
-
-def _commands(t: np.ndarray, straight: bool) -> np.ndarray:
-    """Track speeds: start, then (unless straight) a left and a right turn."""
-    u = np.full((t.size, 2), 0.6)
-    if not straight:
-        u[(t >= 3) & (t < 8)] = [0.8, 0.35]
-        u[t >= 8] = [0.35, 0.75]
-    return u
-
-
-def _simulated_log(straight: bool = False, t_final: float = 12.0) -> RunLog:
-    plant = load_model(ONE, TRUE)
-    dt = 0.1
-    t = np.arange(round(t_final / dt)) * dt
-    accurate = SimOptions(reltol=1e-12, abstol=1e-12)  # the log's error below the fit's
-    result = simulate(plant, plant.initial_state(), _commands(t, straight), t_final, dt=dt,
-                      options=accurate)
-    assert result.success
-    return log_from_result(result)
-
 
 @pytest.fixture(scope="module")
 def turn_log() -> RunLog:
-    return _simulated_log()
+    return simulated_log()
 
 
 @pytest.fixture(scope="module")
 def model():
     return load_model(ONE)
-
-
-def _noisy(log: RunLog, seed: int, sigma_position: float, sigma_heading: float) -> RunLog:
-    rng = np.random.default_rng(seed)
-    poses = log.poses.copy()
-    for j in range(log.n_mbc):
-        poses[:, 3 * j : 3 * j + 2] += sigma_position * rng.standard_normal((log.t.size, 2))
-        poses[:, 3 * j + 2] += sigma_heading * rng.standard_normal(log.t.size)
-    return RunLog(log.t, log.u, poses, source=f"{log.source} (noise seed {seed})")
 
 
 def test_free_floor_dynamics_equal_the_models_loaded_with_those_values():
@@ -159,47 +124,10 @@ def test_a_three_mbc_log_gives_the_true_floor():
     assert est.identifiability.verdicts == ("identified",) * 3
 
 
-def _coverage(log: RunLog, model, seeds: range) -> tuple[np.ndarray, np.ndarray]:
-    """For every seed, whether each key's 95 % interval holds the truth, and its error in
-    reported standard errors (position noise 1 cm, heading noise 0.2 deg)."""
-    sigma_p, sigma_h = 0.01, np.radians(0.2)
-    options = EstimationOptions(keys=KEYS, sigma_position=sigma_p, sigma_heading_deg=0.2,
-                                stride=2)
-    truth = np.array(list(TRUE.values()))
-    z = []
-    for seed in seeds:
-        est = estimate(model, _noisy(log, seed, sigma_p, sigma_h), options)
-        assert est.success, (seed, est.fit.status)
-        z.append((est.values - truth) / est.std)
-    z = np.array(z)
-    return np.abs(z) <= Z95, z
-
-
-def test_reported_intervals_cover_the_truth_over_noisy_logs(turn_log, model):
-    """With position noise of 1 cm and heading noise of 0.2 deg, the 95 % intervals hold the
-    true floor in most of 3 seeds (measured: 2 of 3 for every key; seed 0 is off by -3.4,
-    -3.3 and +2.1 standard errors, one noise realization along the direction the log
-    determines worst), and the errors in reported standard errors have an RMS of order 1
-    (measured 1.8). The slow test below takes 20 seeds, benchmarks/bench_estimate.py 40."""
-    inside, z = _coverage(turn_log, model, range(3))
-    assert inside.sum(axis=0).min() >= 2, inside.sum(axis=0)
-    assert np.sqrt(np.mean(z**2)) < 2.0, np.sqrt(np.mean(z**2, axis=0))
-
-
-@pytest.mark.slow
-def test_reported_intervals_cover_the_truth_over_twenty_seeds(turn_log, model):
-    """20 seeds: each key's 95 % interval holds the truth in at least 17 (a binomial(20,
-    0.95) count is below 17 with probability 1.6 %); the RMS of the errors in standard
-    errors within [0.6, 1.5]."""
-    inside, z = _coverage(turn_log, model, range(5, 25))
-    assert inside.sum(axis=0).min() >= 17, inside.sum(axis=0)
-    assert 0.6 < np.sqrt(np.mean(z**2)) < 1.5, np.sqrt(np.mean(z**2, axis=0))
-
-
 def test_straight_running_says_nothing_about_the_lateral_resistance(model):
     """On a straight run the lateral resistance of eqs. 4.19-4.21 never acts: mu_y is
     reported not identifiable, by name; the turn log identifies it."""
-    log = _simulated_log(straight=True, t_final=6.0)
+    log = simulated_log(straight=True, t_final=6.0)
     options = EstimationOptions(keys=("terrain.mu_y", "terrain.shear_modulus"), stride=2,
                                 sigma_position=0.01, sigma_heading_deg=0.2)
     est = estimate(model, log, options)
@@ -215,7 +143,7 @@ def test_cohesion_and_friction_angle_trade_off_on_a_straight_run(model):
     """Thrust c A + W tan(phi) (eq. 4.16 under a uniform load): a straight run at constant
     load determines only a combination of cohesion and friction angle; the statement names
     both."""
-    log = _simulated_log(straight=True, t_final=6.0)
+    log = simulated_log(straight=True, t_final=6.0)
     options = EstimationOptions(keys=("terrain.cohesion", "terrain.friction_angle_deg"),
                                 stride=2, sigma_position=0.01, sigma_heading_deg=0.2)
     est = estimate(model, log, options)

@@ -78,8 +78,8 @@ class NoisySensor:
     guard : bool
         With an estimator: check each of its estimates with a :class:`SteeringGuard`.
     adapt : bool
-        With an estimator and the kinematic prediction: identify the kinematics again at each
-        of its estimates and give them to the controller (:attr:`adaptations`).
+        With an estimator and a controller built ``adaptive``: identify the kinematics again
+        at each of its estimates and give them to the controller (:attr:`adaptations`).
     """
 
     def __init__(self, controller: NMPC, noise: NoiseSpec,
@@ -92,8 +92,7 @@ class NoisySensor:
         self.guard = (SteeringGuard(controller.model, controller.reference, opts.speed,
                                     opts.track_speed_max)
                       if guard and estimator is not None else None)
-        self.adapt = (adapt and estimator is not None
-                      and controller.options.prediction == "kinematic")
+        self.adapt = adapt and estimator is not None and controller.adaptive
         self.reset()
 
     def reset(self) -> None:

@@ -106,6 +106,9 @@ class NMPC:
         others at their initial distance behind it); the path reference's.
     reference : PathReference or PlanReference, optional
         What the MBCs track (default: the path, :class:`PathReference` at ``options.speed``).
+    adaptive : bool
+        Whether the kinematic coefficients are the programs' parameters
+        (:meth:`update_kinematics`); else they are constants of the programs.
 
     Attributes
     ----------
@@ -136,8 +139,9 @@ class NMPC:
                  options: MPCOptions | None = None,
                  kinematics: KinematicParams | None = None,
                  stop_progress: Sequence[float] | None = None,
-                 reference: Reference | None = None) -> None:
+                 reference: Reference | None = None, adaptive: bool = False) -> None:
         self.model = model
+        self.adaptive = adaptive
         self.path = path
         self.options = opts = MPCOptions() if options is None else options
         dolly = model.params.dolly
@@ -189,7 +193,8 @@ class NMPC:
         if opts.prediction == "dynamic":
             return DynamicPrediction(self.model, opts.period, opts.collocation_degree,
                                      opts.traction_limit, opts.pin_force_max)
-        return KinematicPrediction(self.kinematics, free, opts.period)
+        return KinematicPrediction(self.kinematics, free, opts.period,
+                                   parametric=self.adaptive)
 
     def _build(self, prediction, free, plugin, solver_opts, compiled,
                dolly_margin) -> NlpLayout:
@@ -217,9 +222,12 @@ class NMPC:
         a floor estimated online): the programs take them as parameters, nothing is built
         again; the path reference's feed-forward and sideslip use them too. The dynamic
         prediction keeps the model file's floor."""
+        if not self.adaptive and kin is not self._identified:
+            raise ValueError("NMPC.update_kinematics: the controller was built with "
+                             "adaptive=False (its coefficients are constants)")
         self.kinematics = kin
         for agent in self._agents:
-            if isinstance(agent.prediction, KinematicPrediction):
+            if self.adaptive and isinstance(agent.prediction, KinematicPrediction):
                 agent.prediction.update(kin)
         if isinstance(self.reference, PathReference):
             self.reference.kinematics = kin

@@ -234,15 +234,28 @@ class _Coefficients(NamedTuple):
     tread: tuple[float, ...]
 
 
-def parametric_kinematic_step(tread, dt: float, substeps: int = 1) -> ca.Function:
-    """One control period of the kinematics by classical Runge-Kutta (RK4), the coefficients
-    an input: a program built on it takes other coefficients (a floor estimated online)
-    without being built again.
+def _rk4(kin, q, u, dt: float, substeps: int):
+    """The poses ``q`` after ``dt`` [s] of classical Runge-Kutta in ``substeps`` steps."""
+    if not dt > 0.0 or substeps < 1:
+        raise ValueError(f"dt must be > 0 and substeps >= 1, got {dt!r}, {substeps!r}")
+    h = dt / substeps
+    z = q
+    for _ in range(substeps):
+        k1 = kinematic_rates(kin, z, u)
+        k2 = kinematic_rates(kin, z + 0.5 * h * k1, u)
+        k3 = kinematic_rates(kin, z + 0.5 * h * k2, u)
+        k4 = kinematic_rates(kin, z + h * k3, u)
+        z = z + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return z
+
+
+def kinematic_step(kin: KinematicParams, dt: float, substeps: int = 1) -> ca.Function:
+    """One control period of the kinematics by classical Runge-Kutta (RK4).
 
     Parameters
     ----------
-    tread : sequence of float
-        Track centre distance B of every MBC [m] (N).
+    kin : KinematicParams
+        Coefficients.
     dt : float
         Period [s], > 0.
     substeps : int
@@ -252,40 +265,40 @@ def parametric_kinematic_step(tread, dt: float, substeps: int = 1) -> ca.Functio
     Returns
     -------
     casadi.Function
+        ``kinematic_step(q, u) -> q_next``, SX, (3N), (2N) -> (3N).
+    """
+    q = ca.SX.sym("q", 3 * kin.n_mbc)
+    u = ca.SX.sym("u", 2 * kin.n_mbc)
+    return ca.Function("kinematic_step", [q, u], [_rk4(kin, q, u, dt, substeps)], ["q", "u"],
+                       ["q_next"])
+
+
+def parametric_kinematic_step(tread, dt: float, substeps: int = 1) -> ca.Function:
+    """:func:`kinematic_step` with the coefficients an input: a program built on it takes
+    other coefficients (a floor estimated online) without being built again.
+
+    Parameters
+    ----------
+    tread : sequence of float
+        Track centre distance B of every MBC [m] (N).
+    dt : float
+        Period [s], > 0.
+    substeps : int
+        RK4 steps per period.
+
+    Returns
+    -------
+    casadi.Function
         ``kinematic_step(q, u, k) -> q_next``, SX, (3N), (2N), (3N) -> (3N); ``k`` is
         :meth:`KinematicParams.coefficients`.
     """
-    if not dt > 0.0 or substeps < 1:
-        raise ValueError(f"dt must be > 0 and substeps >= 1, got {dt!r}, {substeps!r}")
     n = len(tread)
     q = ca.SX.sym("q", 3 * n)
     u = ca.SX.sym("u", 2 * n)
     k = ca.SX.sym("k", 3 * n)
     kin = _Coefficients(k[:n], k[n : 2 * n], k[2 * n :], tuple(tread))
-    h = dt / substeps
-    z = q
-    for _ in range(substeps):
-        k1 = kinematic_rates(kin, z, u)
-        k2 = kinematic_rates(kin, z + 0.5 * h * k1, u)
-        k3 = kinematic_rates(kin, z + 0.5 * h * k2, u)
-        k4 = kinematic_rates(kin, z + h * k3, u)
-        z = z + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return ca.Function("kinematic_step", [q, u, k], [z], ["q", "u", "k"], ["q_next"])
-
-
-def kinematic_step(kin: KinematicParams, dt: float, substeps: int = 1) -> ca.Function:
-    """:func:`parametric_kinematic_step` with the coefficients ``kin`` fixed.
-
-    Returns
-    -------
-    casadi.Function
-        ``kinematic_step(q, u) -> q_next``, SX, (3N), (2N) -> (3N).
-    """
-    step = parametric_kinematic_step(kin.tread, dt, substeps)
-    q = ca.SX.sym("q", 3 * kin.n_mbc)
-    u = ca.SX.sym("u", 2 * kin.n_mbc)
-    return ca.Function("kinematic_step", [q, u], [step(q, u, kin.coefficients())],
-                       ["q", "u"], ["q_next"])
+    return ca.Function("kinematic_step", [q, u, k], [_rk4(kin, q, u, dt, substeps)],
+                       ["q", "u", "k"], ["q_next"])
 
 
 def _state_of(q: ca.SX, n_mbc: int) -> ca.SX:

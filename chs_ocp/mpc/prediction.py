@@ -31,7 +31,11 @@ import numpy as np
 from scipy.optimize import brentq
 
 from chs_ocp.mpc.dynamic_model import dynamic_step
-from chs_ocp.mpc.kinematic_model import KinematicParams, parametric_kinematic_step
+from chs_ocp.mpc.kinematic_model import (
+    KinematicParams,
+    kinematic_step,
+    parametric_kinematic_step,
+)
 from chs_ocp.physics.free_body import free_body_dae, residual_rows, unknown_scales
 from chs_ocp.physics.model import Model
 from chs_ocp.sim.collocation import Radau
@@ -107,13 +111,18 @@ class KinematicPrediction:
     mapped = False
     slack_kinds: tuple[str, ...] = ()
 
-    def __init__(self, kin: KinematicParams, free: tuple[int, ...], period: float) -> None:
+    def __init__(self, kin: KinematicParams, free: tuple[int, ...], period: float,
+                 parametric: bool = False) -> None:
         self.free = tuple(free)
         mine = kin.subset(self.free)
-        self.step = parametric_kinematic_step(mine.tread, period)
+        self.parametric = parametric
+        # fixed: the coefficients are constants of the program (the NMPC without an
+        # estimator); parametric: the program's parameters (:meth:`update`)
+        self.step = (parametric_kinematic_step(mine.tread, period) if parametric
+                     else kinematic_step(mine, period))
         self.n_state = 3 * len(self.free)
-        self.n_param = 3 * len(self.free)
-        self.values = mine.coefficients()
+        self.n_param = 3 * len(self.free) if parametric else 0
+        self.values = mine.coefficients() if parametric else np.zeros(0)
         self.cols = np.concatenate([np.arange(6 * i, 6 * i + 3) for i in self.free])
 
     def measured(self, x: np.ndarray) -> np.ndarray:
@@ -126,13 +135,19 @@ class KinematicPrediction:
 
     def update(self, kin: KinematicParams) -> None:
         """Predict with other coefficients from now on (:attr:`values`, the program's
-        ``model`` parameters: nothing is built again)."""
+        ``model`` parameters: nothing is built again; a parametric prediction only)."""
+        if not self.parametric:
+            raise ValueError("this kinematic prediction was built with fixed coefficients "
+                             "(parametric=False)")
         self.values = kin.subset(self.free).coefficients()
+
+    def _step(self, q, u, theta):
+        return self.step(q, u, theta) if self.parametric else self.step(q, u)
 
     def stage(self, q, u, c, q_next, theta) -> ca.SX:
         """Equations ``= 0`` from node ``k`` to ``k + 1`` (``theta``: the coefficients of
-        the free MBCs, :attr:`values`)."""
-        return q_next - self.step(q, u, theta)
+        the free MBCs, :attr:`values`, if parametric)."""
+        return q_next - self._step(q, u, theta)
 
     def node_rows(self, q, c) -> list[NodeRows]:
         """Rows at a node ``k >= 1`` (``c``: the extra variables of stage ``k``, None at the
@@ -141,7 +156,7 @@ class KinematicPrediction:
 
     def rollout(self, q: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The node state one period on."""
-        return np.asarray(self.step(q, u, self.values)).ravel()
+        return np.asarray(self._step(q, u, self.values)).ravel()
 
     def extra_guess(self, q: np.ndarray, u: np.ndarray, q_next: np.ndarray) -> np.ndarray:
         """Extra variables of a stage for its end states (none)."""

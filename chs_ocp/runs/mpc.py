@@ -232,7 +232,9 @@ def run_mpc(scenario: Scenario, out_dir: str | os.PathLike | None = None,
     try:
         with interruptible():  # (an interrupt is not a compile = "jit" failure)
             controller = NMPC(nominal, scenario.path, scenario.mine, spec.options,
-                              reference=reference)
+                              reference=reference,
+                              adaptive=(spec.estimation is not None and spec.estimation.adapt
+                                        and spec.options.prediction == "kinematic"))
     except IdentificationError as exc:  # no steady turn at the design point
         raise scenario.error("mpc.design_radius", str(exc)) from exc
     except ValueError as exc:  # an option that does not fit the model or the path
