@@ -40,6 +40,7 @@ def _coverage(log: RunLog, model, seeds: range) -> tuple[np.ndarray, np.ndarray]
     return np.abs(z) <= Z95, z
 
 
+@pytest.mark.slow  # about 130 s; the default run has the estimator's, tests/test_horizon.py
 def test_reported_intervals_cover_the_truth_over_noisy_logs(turn_log, model):
     """With position noise of 1 cm and heading noise of 0.2 deg, the 95 % intervals hold the
     true floor in most of 3 seeds (measured: 2 of 3 for every key; seed 0 is off by -3.4,

@@ -78,6 +78,7 @@ def test_every_mbc_tracks_its_planned_motion(job):
     assert m["plan_delay_s"] is not None and abs(m["plan_delay_s"]) < 2.0
 
 
+@pytest.mark.slow  # about 60 s: the 3-MBC job on a floor past steerability
 def test_a_floor_that_cannot_hold_the_plan_is_reported(tmp_path):
     """On a floor with a 21 deg friction angle (30 deg in the model file: 33 % less thrust)
     the tracks cannot hold the planned turn: MBC 3 falls behind its plan, the NMPC stops the

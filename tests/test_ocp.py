@@ -192,6 +192,7 @@ def test_one_mbc_turn_into_crosscut_and_resimulation(one_mbc_turn):
     assert np.min(exact_clearances(MBC, layout, sim.x)["min_clearance"]) > 0.0
 
 
+@pytest.mark.slow  # about 100 s: the 80-step RK4 shooting of the turn
 def test_multiple_shooting_and_collocation_agree(one_mbc_turn):
     """The one-MBC turn by multiple shooting (RK4, 80 steps per interval) and by collocation
     (Radau, degree 3), both on 40 intervals: the same minimum time, to 0.1 %.
@@ -226,6 +227,7 @@ def test_infeasible_turn_reports_the_violated_constraint():
     assert res.metrics["constraint_violation"]["clearance to the pillars"] > 1e-3
 
 
+@pytest.mark.slow  # about 110 s; see also test_infeasible_turn_reports_the_violated_constraint
 def test_cli_optimize_writes_results_and_reports_infeasibility(tmp_path, capsys,
                                                                 straight_runs):
     """`chs-ocp optimize`: exit 0 with the result files; an infeasible turn exits 1 with the
