@@ -222,12 +222,12 @@ class NMPC:
         a floor estimated online): the programs take them as parameters, nothing is built
         again; the path reference's feed-forward and sideslip use them too. The dynamic
         prediction keeps the model file's floor."""
-        if not self.adaptive and kin is not self._identified:
+        if not self.adaptive:
             raise ValueError("NMPC.update_kinematics: the controller was built with "
                              "adaptive=False (its coefficients are constants)")
         self.kinematics = kin
         for agent in self._agents:
-            if self.adaptive and isinstance(agent.prediction, KinematicPrediction):
+            if isinstance(agent.prediction, KinematicPrediction):
                 agent.prediction.update(kin)
         if isinstance(self.reference, PathReference):
             self.reference.kinematics = kin
@@ -235,7 +235,8 @@ class NMPC:
     def reset(self) -> None:
         """Forget the plans, the applied input and coefficients updated since the start (a
         new run)."""
-        self.update_kinematics(self._identified)
+        if self.adaptive:
+            self.update_kinematics(self._identified)
         self.reference.reset()
         self._u_applied: np.ndarray | None = None
         for agent in self._agents:
